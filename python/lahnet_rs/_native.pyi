@@ -1,0 +1,27 @@
+# Type stubs of the PyO3 binding (rust/lahnet-py). Private: use the lahnet_rs API.
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+DEFAULT_SCHEME: str
+
+class LahnetError(RuntimeError):
+    """An internal error of lahnet (a caught Rust panic): a bug, please report it."""
+
+def voxel_downsample(
+    points_arr: npt.NDArray[np.float32], voxel_size: float
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64], npt.NDArray[np.int32]]: ...
+def partition(
+    points_arr: npt.NDArray[np.float32],
+    window_size: int,
+    bins: int,
+    rounds: int,
+    scheme: str,
+    seed: int,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]: ...
+def lsh_projections(bins: int, rounds: int, seed: int) -> npt.NDArray[np.float64]: ...
+def random_frame(seed: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+def schemes() -> list[str]: ...
+def set_num_threads(n: int) -> None: ...
+def get_num_threads() -> int: ...
+def _panic_for_test() -> None: ...

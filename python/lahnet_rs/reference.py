@@ -1,0 +1,187 @@
+"""Plain numpy implementations of the geometry core's algorithms.
+
+Slow but simple, written step by step from the paper and the Rust docs; the tests compare
+the Rust core against them, and the benchmarks time the Rust core against them. Every
+floating-point step is written in the same order as in Rust, so results agree exactly.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from .geometry import lsh_projections, random_frame
+
+MAX_BITS = 21
+_CHUNK = 1 << 16  # points per block in the paper scheme (bounds the (n, l, m) temporaries)
+
+
+def voxel_downsample(points: npt.ArrayLike, voxel_size: float) -> npt.NDArray[np.int64]:
+    """Indices of the first point of every occupied voxel, ascending."""
+    p = np.asarray(points, dtype=np.float32).astype(np.float64)
+    if len(p) == 0:
+        return np.zeros(0, dtype=np.int64)
+    coords = np.floor(p / voxel_size).astype(np.int64)
+    _, first = np.unique(coords, axis=0, return_index=True)
+    return np.sort(first).astype(np.int64)
+
+
+def exact_mean(p32: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
+    """Order-independent mean: fixed-point values below 2^30 summed exactly in int64."""
+    if len(p32) == 0:
+        return np.zeros(3)
+    max_abs = float(np.abs(p32).max())
+    if max_abs == 0.0:
+        return np.zeros(3)
+    k = 30 - int(np.frexp(max_abs)[1])
+    q = np.rint(p32.astype(np.float64) * 2.0**k).astype(np.int64)
+    return q.sum(axis=0).astype(np.float64) / float(len(p32)) * 2.0**-k
+
+
+def _spread3(v: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    x = v & np.uint64(0x1FFFFF)
+    for shift, mask in (
+        (32, 0x001F00000000FFFF),
+        (16, 0x001F0000FF0000FF),
+        (8, 0x100F00F00F00F00F),
+        (4, 0x10C30C30C30C30C3),
+        (2, 0x1249249249249249),
+    ):
+        x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+    return x
+
+
+def morton(cells: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
+    """Bit interleave of (n, 3) cells, x the most significant axis."""
+    return (
+        (_spread3(cells[:, 0]) << np.uint64(2))
+        | (_spread3(cells[:, 1]) << np.uint64(1))
+        | _spread3(cells[:, 2])
+    )
+
+
+def hilbert(cells: npt.NDArray[np.uint64], bits: int) -> npt.NDArray[np.uint64]:
+    """Hilbert index of (n, 3) cells (Skilling 2004), vectorised over points."""
+    x = [cells[:, a].astype(np.uint64) for a in range(3)]
+    m = 1 << (bits - 1)
+    q = m
+    while q > 1:
+        p, qq = np.uint64(q - 1), np.uint64(q)
+        for i in range(3):
+            hit = (x[i] & qq) != 0
+            if i == 0:
+                x[0] = np.where(hit, x[0] ^ p, x[0])
+                continue
+            t = (x[0] ^ x[i]) & p
+            x0 = np.where(hit, x[0] ^ p, x[0] ^ t)
+            x[i] = np.where(hit, x[i], x[i] ^ t)
+            x[0] = x0
+        q >>= 1
+    x[1] = x[1] ^ x[0]
+    x[2] = x[2] ^ x[1]
+    t = np.zeros_like(x[0])
+    q = m
+    while q > 1:
+        t = t ^ np.where((x[2] & np.uint64(q)) != 0, np.uint64(q - 1), np.uint64(0))
+        q >>= 1
+    return morton(np.stack([v ^ t for v in x], axis=1))
+
+
+def grid_cells(
+    p: npt.NDArray[np.float64], origin: npt.ArrayLike, side: float, bits: int
+) -> npt.NDArray[np.uint64]:
+    """``floor((p - origin) / side * 2^bits)`` clamped to the cube."""
+    if side <= 0:
+        return np.zeros(p.shape, dtype=np.uint64)
+    top = float((1 << bits) - 1)
+    q = np.floor((p - np.asarray(origin)) / side * float(1 << bits))
+    return np.clip(q, 0.0, top).astype(np.uint64)
+
+
+def _bounding_cells(p32: npt.NDArray[np.float32], bits: int) -> npt.NDArray[np.uint64]:
+    lo, hi = p32.min(axis=0).astype(np.float64), p32.max(axis=0).astype(np.float64)
+    return grid_cells(p32.astype(np.float64), lo, float((hi - lo).max()), bits)
+
+
+def _vote(h: npt.NDArray[np.int64], bins: int) -> npt.NDArray[np.int64]:
+    """Row-wise mode of (n, l) bins; ties to the smallest bin."""
+    counts = (h[:, :, None] == h[:, None, :]).sum(axis=2)
+    score = counts * bins + (bins - 1 - h)
+    return np.take_along_axis(h, score.argmax(axis=1)[:, None], axis=1)[:, 0]
+
+
+def cross_polytope(
+    p32: npt.NDArray[np.float32], bins: int, rounds: int, seed: int
+) -> npt.NDArray[np.int64]:
+    """The paper's eq. 2: voted ``argmax(cat(PS, -PS))`` of centred points."""
+    s = lsh_projections(bins, rounds, seed)
+    c = p32.astype(np.float64) - exact_mean(p32)
+    out = np.empty(len(c), dtype=np.int64)
+    for start in range(0, len(c), _CHUNK):
+        b = c[start : start + _CHUNK]
+        v = b[:, 0, None, None] * s[0] + b[:, 1, None, None] * s[1] + b[:, 2, None, None] * s[2]
+        h = np.concatenate([v, -v], axis=2).argmax(axis=2)
+        out[start : start + len(b)] = _vote(h, bins)
+    return out
+
+
+def _lsh_hilbert(p32: npt.NDArray[np.float32], seed: int) -> npt.NDArray[np.uint64]:
+    r, shift = random_frame(seed)
+    p = p32.astype(np.float64)
+    lo, hi = p32.min(axis=0).astype(np.float64), p32.max(axis=0).astype(np.float64)
+    d = p - (lo + hi) * 0.5
+    y = np.stack([r[i, 0] * d[:, 0] + r[i, 1] * d[:, 1] + r[i, 2] * d[:, 2] for i in range(3)], 1)
+    rlo, rhi = y.min(axis=0), y.max(axis=0)
+    extent = float((rhi - rlo).max())
+    return hilbert(grid_cells(y, rlo - shift * extent, 2.0 * extent, MAX_BITS), MAX_BITS)
+
+
+def _total_order_key(x: npt.NDArray[np.float32]) -> npt.NDArray[np.int32]:
+    """Integers that sort like IEEE total order (Rust's ``f32::total_cmp``)."""
+    bits = x.view(np.int32)
+    return bits ^ ((bits >> 31) & np.int32(0x7FFFFFFF))
+
+
+def partition_keys(
+    points: npt.ArrayLike, *, bins: int = 64, rounds: int = 4, scheme: str, seed: int = 0
+) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.int64]]:
+    """(sort key, reported hash) of every point."""
+    p32 = np.ascontiguousarray(points, dtype=np.float32)
+    if scheme == "paper":
+        tb = min(MAX_BITS, (64 - int(bins - 1).bit_length()) // 3)
+        h = cross_polytope(p32, bins, rounds, seed)
+        tie = hilbert(_bounding_cells(p32, tb), tb)
+        return (h.astype(np.uint64) << np.uint64(3 * tb)) | tie, h
+    if scheme == "morton":
+        key = morton(_bounding_cells(p32, MAX_BITS))
+    elif scheme == "hilbert":
+        key = hilbert(_bounding_cells(p32, MAX_BITS), MAX_BITS)
+    elif scheme == "lsh-hilbert":
+        key = _lsh_hilbert(p32, seed)
+    else:
+        raise ValueError(f"unknown scheme {scheme!r}")
+    return key, key.astype(np.int64)
+
+
+def partition(
+    points: npt.ArrayLike,
+    window_size: int = 128,
+    *,
+    bins: int = 64,
+    rounds: int = 4,
+    scheme: str,
+    seed: int = 0,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """(order, padded index (W, window_size), hashes), as ``lahnet_rs.partition``."""
+    p32 = np.ascontiguousarray(points, dtype=np.float32)
+    n = len(p32)
+    if n == 0:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, np.zeros((0, window_size), dtype=np.int64), empty
+    key, hashes = partition_keys(p32, bins=bins, rounds=rounds, scheme=scheme, seed=seed)
+    tiebreak = [_total_order_key(p32[:, a].copy()) for a in (2, 1, 0)]
+    order = np.lexsort((*tiebreak, key)).astype(np.int64)
+    windows = -(-n // window_size)
+    index = np.full(windows * window_size, -1, dtype=np.int64)
+    index[:n] = order
+    return order, index.reshape(windows, window_size), hashes

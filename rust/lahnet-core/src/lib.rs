@@ -1,0 +1,21 @@
+//! lahnet-core: the coordinate-only geometry of lahnet, in pure Rust.
+//!
+//! * [`voxel`]: voxel-grid downsampling (one point per occupied voxel).
+//! * [`windows`]: the LSH window partition of the paper (§3) and locality-preserving
+//!   alternatives, built from [`lsh`] hashes and [`sfc`] curves.
+//!
+//! Every function is parallel over the ambient rayon pool and deterministic: the same
+//! input and seed give the same output whatever the number of threads.
+
+pub mod error;
+pub mod lsh;
+pub mod points;
+pub mod rng;
+pub mod sfc;
+pub mod voxel;
+pub mod windows;
+
+pub use error::{Error, Result};
+pub use points::Point;
+pub use voxel::{voxel_downsample, VoxelGrid};
+pub use windows::{partition, Partition, PartitionParams, Scheme, DEFAULT_SCHEME};
