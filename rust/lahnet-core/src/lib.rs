@@ -12,6 +12,7 @@ pub mod lsh;
 pub mod points;
 pub mod rng;
 pub mod sfc;
+pub mod sort;
 pub mod voxel;
 pub mod windows;
 

@@ -61,18 +61,16 @@ pub fn hilbert(c: [u32; 3], bits: u32) -> u64 {
     debug_assert!((1..=MAX_BITS).contains(&bits));
     let mut x = c;
     let m = 1u32 << (bits - 1);
-    // Inverse undo.
+    // Inverse undo, branch-free: the bit tested is random for real clouds, and a
+    // mispredicted branch per level and axis would dominate the cost.
     let mut q = m;
     while q > 1 {
         let p = q - 1;
         for i in 0..3 {
-            if x[i] & q != 0 {
-                x[0] ^= p;
-            } else {
-                let t = (x[0] ^ x[i]) & p;
-                x[0] ^= t;
-                x[i] ^= t;
-            }
+            let set = 0u32.wrapping_sub((x[i] & q != 0) as u32); // all ones if the bit is set
+            let t = (x[0] ^ x[i]) & p & !set;
+            x[0] ^= (p & set) | t;
+            x[i] ^= t;
         }
         q >>= 1;
     }
@@ -82,9 +80,7 @@ pub fn hilbert(c: [u32; 3], bits: u32) -> u64 {
     let mut t = 0;
     let mut q = m;
     while q > 1 {
-        if x[2] & q != 0 {
-            t ^= q - 1;
-        }
+        t ^= (q - 1) & 0u32.wrapping_sub((x[2] & q != 0) as u32);
         q >>= 1;
     }
     for v in &mut x {

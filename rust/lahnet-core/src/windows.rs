@@ -10,6 +10,7 @@ use crate::error::{invalid, Error, Result};
 use crate::lsh::{check_bins_rounds, CrossPolytope, RandomFrame};
 use crate::points::{bounds, check_finite, check_len, exact_mean, Point};
 use crate::sfc::{hilbert, morton, Grid, MAX_BITS};
+use crate::sort::sort_indices;
 use rayon::prelude::*;
 use std::cmp::Ordering;
 use std::fmt;
@@ -141,7 +142,7 @@ pub fn partition(points: &[Point], params: &PartitionParams) -> Result<Partition
         Scheme::LshHilbert => lsh_hilbert_keys(points, params.seed),
     };
     Ok(Partition {
-        order: sort_by_key(points, &keys),
+        order: sort_indices(points, &keys),
         hashes,
     })
 }
@@ -253,21 +254,6 @@ pub fn coord_cmp(a: &Point, b: &Point) -> Ordering {
     a[0].total_cmp(&b[0])
         .then_with(|| a[1].total_cmp(&b[1]))
         .then_with(|| a[2].total_cmp(&b[2]))
-}
-
-/// Indices sorted by `(key, exact coordinates, index)`.
-fn sort_by_key(points: &[Point], keys: &[u64]) -> Vec<u32> {
-    let mut items: Vec<(u64, u32)> = keys
-        .par_iter()
-        .enumerate()
-        .map(|(i, &k)| (k, i as u32))
-        .collect();
-    items.par_sort_unstable_by(|a, b| {
-        a.0.cmp(&b.0)
-            .then_with(|| coord_cmp(&points[a.1 as usize], &points[b.1 as usize]))
-            .then(a.1.cmp(&b.1))
-    });
-    items.into_par_iter().map(|(_, i)| i).collect()
 }
 
 #[cfg(test)]

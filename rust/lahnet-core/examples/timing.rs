@@ -1,0 +1,30 @@
+//! Stage timings of the geometry core on a random cloud: `cargo run --release --example timing [N]`.
+use lahnet_core::rng::SplitMix64;
+use lahnet_core::sfc::{hilbert, morton, MAX_BITS};
+use lahnet_core::windows::bounding_grid;
+use lahnet_core::{partition, voxel_downsample, PartitionParams, Scheme};
+use std::time::Instant;
+
+fn main() {
+    let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    let mut rng = SplitMix64::new(0);
+    let pts: Vec<[f32; 3]> = (0..n)
+        .map(|_| [rng.uniform() as f32 * 5.0, rng.uniform() as f32 * 4.0, rng.uniform() as f32 * 3.0])
+        .collect();
+    let grid = bounding_grid(&pts, MAX_BITS);
+    let t = Instant::now();
+    let h: u64 = pts.iter().map(|p| hilbert(grid.cell(p.map(f64::from)), MAX_BITS)).fold(0, |a, b| a ^ b);
+    println!("hilbert keys (1 thread): {:.1} ms ({h})", t.elapsed().as_secs_f64() * 1e3);
+    let t = Instant::now();
+    let m: u64 = pts.iter().map(|p| morton(grid.cell(p.map(f64::from)))).fold(0, |a, b| a ^ b);
+    println!("morton keys (1 thread): {:.1} ms ({m})", t.elapsed().as_secs_f64() * 1e3);
+    for scheme in Scheme::ALL {
+        let params = PartitionParams { scheme, ..Default::default() };
+        let t = Instant::now();
+        let p = partition(&pts, &params).unwrap();
+        println!("partition {scheme}: {:.1} ms ({})", t.elapsed().as_secs_f64() * 1e3, p.order[0]);
+    }
+    let t = Instant::now();
+    let g = voxel_downsample(&pts, 0.025).unwrap();
+    println!("voxel_downsample 0.025: {:.1} ms ({} voxels)", t.elapsed().as_secs_f64() * 1e3, g.indices.len());
+}
