@@ -96,8 +96,9 @@ def partition(
     return Windows(order=order, index=index, mask=index >= 0, hashes=hashes, scheme=scheme)
 
 
-def lsh_projections(bins: int = 64, rounds: int = 4, seed: int = 0) -> npt.NDArray[np.float64]:
-    """The Gaussian projections ``S`` (3, rounds, bins/2) that ``scheme="paper"`` draws."""
+def lsh_projections(bins: int = 64, rounds: int = 4, seed: int = 0) -> npt.NDArray[np.float32]:
+    """The Gaussian projections ``S`` (3, rounds, bins/2) that ``scheme="paper"`` draws
+    (float32: the hash is computed in single precision)."""
     return _native.lsh_projections(bins, rounds, integer(seed, "seed", minimum=0, maximum=MAX_SEED))
 
 

@@ -90,11 +90,11 @@ def hilbert(cells: npt.NDArray[np.uint64], bits: int) -> npt.NDArray[np.uint64]:
 def grid_cells(
     p: npt.NDArray[np.float64], origin: npt.ArrayLike, side: float, bits: int
 ) -> npt.NDArray[np.uint64]:
-    """``floor((p - origin) / side * 2^bits)`` clamped to the cube."""
+    """``floor((p - origin) * (2^bits / side))`` clamped to the cube."""
     if side <= 0:
         return np.zeros(p.shape, dtype=np.uint64)
     top = float((1 << bits) - 1)
-    q = np.floor((p - np.asarray(origin)) / side * float(1 << bits))
+    q = np.floor((p - np.asarray(origin)) * (float(1 << bits) / side))
     return np.clip(q, 0.0, top).astype(np.uint64)
 
 
@@ -113,9 +113,9 @@ def _vote(h: npt.NDArray[np.int64], bins: int) -> npt.NDArray[np.int64]:
 def cross_polytope(
     p32: npt.NDArray[np.float32], bins: int, rounds: int, seed: int
 ) -> npt.NDArray[np.int64]:
-    """The paper's eq. 2: voted ``argmax(cat(PS, -PS))`` of centred points."""
+    """The paper's eq. 2: voted ``argmax(cat(PS, -PS))`` of centred points, in float32."""
     s = lsh_projections(bins, rounds, seed)
-    c = p32.astype(np.float64) - exact_mean(p32)
+    c = (p32.astype(np.float64) - exact_mean(p32)).astype(np.float32)
     out = np.empty(len(c), dtype=np.int64)
     for start in range(0, len(c), _CHUNK):
         b = c[start : start + _CHUNK]

@@ -6,25 +6,79 @@ use lahnet_core::{partition, voxel_downsample, PartitionParams, Scheme};
 use std::time::Instant;
 
 fn main() {
-    let n: usize = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
+    let n: usize = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1_000_000);
+    let only: Option<String> = std::env::args().nth(2);
     let mut rng = SplitMix64::new(0);
     let pts: Vec<[f32; 3]> = (0..n)
-        .map(|_| [rng.uniform() as f32 * 5.0, rng.uniform() as f32 * 4.0, rng.uniform() as f32 * 3.0])
+        .map(|_| {
+            [
+                rng.uniform() as f32 * 5.0,
+                rng.uniform() as f32 * 4.0,
+                rng.uniform() as f32 * 3.0,
+            ]
+        })
         .collect();
     let grid = bounding_grid(&pts, MAX_BITS);
     let t = Instant::now();
-    let h: u64 = pts.iter().map(|p| hilbert(grid.cell(p.map(f64::from)), MAX_BITS)).fold(0, |a, b| a ^ b);
-    println!("hilbert keys (1 thread): {:.1} ms ({h})", t.elapsed().as_secs_f64() * 1e3);
+    let h: u64 = pts
+        .iter()
+        .map(|p| hilbert(grid.cell(p.map(f64::from)), MAX_BITS))
+        .fold(0, |a, b| a ^ b);
+    println!(
+        "hilbert keys (1 thread): {:.1} ms ({h})",
+        t.elapsed().as_secs_f64() * 1e3
+    );
     let t = Instant::now();
-    let m: u64 = pts.iter().map(|p| morton(grid.cell(p.map(f64::from)))).fold(0, |a, b| a ^ b);
-    println!("morton keys (1 thread): {:.1} ms ({m})", t.elapsed().as_secs_f64() * 1e3);
+    let m: u64 = pts
+        .iter()
+        .map(|p| morton(grid.cell(p.map(f64::from))))
+        .fold(0, |a, b| a ^ b);
+    println!(
+        "morton keys (1 thread): {:.1} ms ({m})",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    let cp = lahnet_core::lsh::CrossPolytope::new(64, 4, 0).unwrap();
+    let t = Instant::now();
+    let mut bins = vec![0u32; n];
+    cp.hash_centred(&pts, &mut bins);
+    println!(
+        "cross-polytope 64 bins x 4 rounds (1 thread): {:.1} ms ({})",
+        t.elapsed().as_secs_f64() * 1e3,
+        bins[0]
+    );
     for scheme in Scheme::ALL {
-        let params = PartitionParams { scheme, ..Default::default() };
+        if only.as_deref().is_some_and(|o| o != scheme.name()) {
+            continue;
+        }
+        let params = PartitionParams {
+            scheme,
+            ..Default::default()
+        };
+        let t = Instant::now();
+        let (keys, _) = lahnet_core::windows::partition_keys(&pts, &params).unwrap();
+        let tk = t.elapsed().as_secs_f64() * 1e3;
+        let t2 = Instant::now();
+        let _ = lahnet_core::sort::sort_indices(&pts, &keys);
+        println!(
+            "  keys {tk:.1} ms, sort {:.1} ms",
+            t2.elapsed().as_secs_f64() * 1e3
+        );
         let t = Instant::now();
         let p = partition(&pts, &params).unwrap();
-        println!("partition {scheme}: {:.1} ms ({})", t.elapsed().as_secs_f64() * 1e3, p.order[0]);
+        println!(
+            "partition {scheme}: {:.1} ms ({})",
+            t.elapsed().as_secs_f64() * 1e3,
+            p.order[0]
+        );
     }
     let t = Instant::now();
     let g = voxel_downsample(&pts, 0.025).unwrap();
-    println!("voxel_downsample 0.025: {:.1} ms ({} voxels)", t.elapsed().as_secs_f64() * 1e3, g.indices.len());
+    println!(
+        "voxel_downsample 0.025: {:.1} ms ({} voxels)",
+        t.elapsed().as_secs_f64() * 1e3,
+        g.indices.len()
+    );
 }

@@ -13,21 +13,32 @@ use crate::rng::SplitMix64;
 /// coordinate tie-break).
 pub const MAX_BINS: usize = 1 << 16;
 
+/// Most rounds a cross-polytope hash may vote over (the paper uses 1 to 6).
+pub const MAX_ROUNDS: usize = 64;
+
 /// The paper's cross-polytope LSH with `rounds` independent Gaussian projections.
 #[derive(Debug, Clone)]
 pub struct CrossPolytope {
     rounds: usize,
     half: usize,
-    /// `S` in the paper's layout `(3, l, m/2)`, row-major.
-    s: Vec<f64>,
+    /// `S` in the paper's layout `(3, l, m/2)`, row-major. Single precision: a hash only
+    /// needs the argmax, and eight lanes of f32 fit a vector register.
+    s: Vec<f32>,
 }
+
+/// Points hashed together, one per SIMD lane.
+pub const LANES: usize = 8;
 
 impl CrossPolytope {
     /// Draws `S ~ N(0, 1)^(3 x rounds x bins/2)` from `seed`.
     pub fn new(bins: usize, rounds: usize, seed: u64) -> Result<Self> {
         check_bins_rounds(bins, rounds)?;
         let half = bins / 2;
-        let s = SplitMix64::new(seed).normals(3 * rounds * half);
+        let s = SplitMix64::new(seed)
+            .normals(3 * rounds * half)
+            .into_iter()
+            .map(|v| v as f32)
+            .collect();
         Ok(Self { rounds, half, s })
     }
 
@@ -40,50 +51,96 @@ impl CrossPolytope {
     }
 
     /// `S` as `(3, rounds, bins/2)` row-major.
-    pub fn projections(&self) -> &[f64] {
+    pub fn projections(&self) -> &[f32] {
         &self.s
     }
 
-    #[inline]
-    fn row(&self, axis: usize, round: usize) -> &[f64] {
+    #[inline(always)]
+    fn row(&self, axis: usize, round: usize) -> &[f32] {
         let start = (axis * self.rounds + round) * self.half;
         &self.s[start..start + self.half]
     }
 
     /// Bin of a centred point in one round: the first index of the maximum of
-    /// `cat(v, -v)` with `v = c S_r` (numpy's `argmax` convention).
-    pub fn hash_round(&self, c: [f64; 3], round: usize, v: &mut [f64]) -> u32 {
+    /// `cat(v, -v)` with `v = c S_r` (numpy's `argmax` convention). The first index of
+    /// the maximum of `-v` is the first index of the minimum of `v`.
+    pub fn hash_round(&self, c: [f32; 3], round: usize) -> u32 {
+        let lanes = self.hash_round_lanes(&[[c[0]; LANES], [c[1]; LANES], [c[2]; LANES]], round);
+        lanes[0]
+    }
+
+    /// [`Self::hash_round`] for `LANES` points at once (`c[axis][lane]`), written as
+    /// selects over fixed-size arrays so that the compiler vectorises across points.
+    #[inline(always)]
+    pub fn hash_round_lanes(&self, c: &[[f32; LANES]; 3], round: usize) -> [u32; LANES] {
         let (sx, sy, sz) = (self.row(0, round), self.row(1, round), self.row(2, round));
+        let mut max_v = [f32::NEG_INFINITY; LANES];
+        let mut min_v = [f32::INFINITY; LANES];
+        let mut arg_max = [0u32; LANES];
+        let mut arg_min = [0u32; LANES];
         for j in 0..self.half {
-            v[j] = c[0] * sx[j] + c[1] * sy[j] + c[2] * sz[j];
-        }
-        let (mut best_pos, mut arg_pos) = (f64::NEG_INFINITY, 0);
-        let (mut best_neg, mut arg_neg) = (f64::NEG_INFINITY, 0);
-        for (j, &x) in v[..self.half].iter().enumerate() {
-            if x > best_pos {
-                best_pos = x;
-                arg_pos = j;
-            }
-            if -x > best_neg {
-                best_neg = -x;
-                arg_neg = j;
+            let (a, b, d) = (sx[j], sy[j], sz[j]);
+            for k in 0..LANES {
+                let v = c[0][k] * a + c[1][k] * b + c[2][k] * d;
+                let up = v > max_v[k];
+                max_v[k] = if up { v } else { max_v[k] };
+                arg_max[k] = if up { j as u32 } else { arg_max[k] };
+                let down = v < min_v[k];
+                min_v[k] = if down { v } else { min_v[k] };
+                arg_min[k] = if down { j as u32 } else { arg_min[k] };
             }
         }
         // The positive half comes first in cat(v, -v), so it wins ties.
-        if best_pos >= best_neg {
-            arg_pos as u32
-        } else {
-            (self.half + arg_neg) as u32
-        }
+        std::array::from_fn(|k| {
+            if max_v[k] >= -min_v[k] {
+                arg_max[k]
+            } else {
+                self.half as u32 + arg_min[k]
+            }
+        })
     }
 
-    /// Voted bin over all rounds (see [`vote`]); `v` and `h` are scratch buffers of
-    /// lengths `bins/2` and `rounds`.
-    pub fn hash(&self, c: [f64; 3], v: &mut [f64], h: &mut [u32]) -> u32 {
-        for (r, slot) in h.iter_mut().enumerate().take(self.rounds) {
-            *slot = self.hash_round(c, r, v);
+    /// Voted bins of `LANES` centred points over all rounds (see [`vote`]).
+    #[inline(always)]
+    pub fn hash_lanes(&self, c: &[[f32; LANES]; 3]) -> [u32; LANES] {
+        let mut per_round = [[0u32; LANES]; MAX_ROUNDS];
+        for (r, slot) in per_round.iter_mut().enumerate().take(self.rounds) {
+            *slot = self.hash_round_lanes(c, r);
         }
-        vote(&mut h[..self.rounds])
+        let mut h = [0u32; MAX_ROUNDS];
+        std::array::from_fn(|k| {
+            for r in 0..self.rounds {
+                h[r] = per_round[r][k];
+            }
+            vote(&mut h[..self.rounds])
+        })
+    }
+
+    /// Voted bins of centred points `c`, written to `out`; uses AVX2 when the CPU has it
+    /// (the arithmetic is the same IEEE single precision either way, so are the bins).
+    pub fn hash_centred(&self, c: &[[f32; 3]], out: &mut [u32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2, checked just above.
+            return unsafe { self.hash_centred_avx2(c, out) };
+        }
+        self.hash_centred_portable(c, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn hash_centred_avx2(&self, c: &[[f32; 3]], out: &mut [u32]) {
+        self.hash_centred_portable(c, out)
+    }
+
+    #[inline(always)]
+    fn hash_centred_portable(&self, c: &[[f32; 3]], out: &mut [u32]) {
+        for (pts, out) in c.chunks(LANES).zip(out.chunks_mut(LANES)) {
+            let lanes: [[f32; LANES]; 3] =
+                std::array::from_fn(|a| std::array::from_fn(|k| pts.get(k).map_or(0.0, |p| p[a])));
+            let h = self.hash_lanes(&lanes);
+            out.copy_from_slice(&h[..out.len()]);
+        }
     }
 }
 
@@ -114,8 +171,8 @@ pub(crate) fn check_bins_rounds(bins: usize, rounds: usize) -> Result<()> {
     if bins > MAX_BINS {
         return invalid(format!("bins must be at most {MAX_BINS}, got {bins}"));
     }
-    if rounds < 1 {
-        return invalid(format!("rounds must be >= 1, got {rounds}"));
+    if !(1..=MAX_ROUNDS).contains(&rounds) {
+        return invalid(format!("rounds must be in [1, {MAX_ROUNDS}], got {rounds}"));
     }
     Ok(())
 }
@@ -185,29 +242,39 @@ mod tests {
     #[test]
     fn hash_round_matches_explicit_argmax() {
         let cp = CrossPolytope::new(8, 3, 11).unwrap();
-        let mut v = vec![0.0; 4];
         let mut rng = SplitMix64::new(3);
         for _ in 0..500 {
-            let c = [
-                rng.uniform() - 0.5,
-                rng.uniform() - 0.5,
-                rng.uniform() - 0.5,
-            ];
+            let c = [0, 1, 2].map(|_| (rng.uniform() - 0.5) as f32);
             for r in 0..3 {
                 let s = cp.projections();
-                let proj: Vec<f64> = (0..4)
+                let proj: Vec<f32> = (0..4)
                     .map(|j| {
                         c[0] * s[r * 4 + j] + c[1] * s[12 + r * 4 + j] + c[2] * s[24 + r * 4 + j]
                     })
                     .collect();
-                let full: Vec<f64> = proj
+                let full: Vec<f32> = proj
                     .iter()
                     .copied()
                     .chain(proj.iter().map(|x| -x))
                     .collect();
                 let arg = (0..8).fold(0, |b, j| if full[j] > full[b] { j } else { b });
-                assert_eq!(cp.hash_round(c, r, &mut v), arg as u32);
+                assert_eq!(cp.hash_round(c, r), arg as u32);
             }
+        }
+    }
+
+    #[test]
+    fn lanes_match_single_points() {
+        let cp = CrossPolytope::new(64, 4, 2).unwrap();
+        let mut rng = SplitMix64::new(9);
+        let c: [[f32; LANES]; 3] =
+            std::array::from_fn(|_| std::array::from_fn(|_| rng.uniform() as f32 - 0.5));
+        let voted = cp.hash_lanes(&c);
+        for k in 0..LANES {
+            let mut h: Vec<u32> = (0..4)
+                .map(|r| cp.hash_round([c[0][k], c[1][k], c[2][k]], r))
+                .collect();
+            assert_eq!(voted[k], vote(&mut h));
         }
     }
 
@@ -216,6 +283,7 @@ mod tests {
         assert!(CrossPolytope::new(7, 4, 0).is_err());
         assert!(CrossPolytope::new(0, 4, 0).is_err());
         assert!(CrossPolytope::new(64, 0, 0).is_err());
+        assert!(CrossPolytope::new(64, 65, 0).is_err());
         assert!(CrossPolytope::new(1 << 17, 1, 0).is_err());
     }
 

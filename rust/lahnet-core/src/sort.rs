@@ -29,7 +29,11 @@ fn cmp(points: &[Point], a: &Item, b: &Item) -> Ordering {
 /// Indices `0..keys.len()` sorted by `(keys[i], points[i], i)`.
 pub fn sort_indices(points: &[Point], keys: &[u64]) -> Vec<u32> {
     debug_assert_eq!(points.len(), keys.len());
-    let mut items: Vec<Item> = keys.par_iter().enumerate().map(|(i, &k)| (k, i as u32)).collect();
+    let mut items: Vec<Item> = keys
+        .par_iter()
+        .enumerate()
+        .map(|(i, &k)| (k, i as u32))
+        .collect();
     if items.len() < SMALL {
         items.par_sort_unstable_by(|a, b| cmp(points, a, b));
     } else {
@@ -45,7 +49,11 @@ fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
         .fold(|| (u64::MAX, 0), |(l, h), it| (l.min(it.0), h.max(it.0)))
         .reduce(|| (u64::MAX, 0), |(l, h), (l2, h2)| (l.min(l2), h.max(h2)));
     let range_bits = u64::BITS - (hi - lo).leading_zeros();
-    let bucket_bits = (n / PER_BUCKET).max(2).ilog2().clamp(1, 16).min(range_bits.max(1));
+    let bucket_bits = (n / PER_BUCKET)
+        .max(2)
+        .ilog2()
+        .clamp(1, 16)
+        .min(range_bits.max(1));
     let shift = range_bits.saturating_sub(bucket_bits);
     let buckets = 1usize << bucket_bits;
     let bucket = |k: u64| ((k - lo) >> shift) as usize;
@@ -76,15 +84,18 @@ fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
 
     let mut out: Vec<Item> = Vec::with_capacity(n);
     let dst = SyncPtr(out.as_mut_ptr());
-    items.par_chunks(chunk).zip(starts.into_par_iter()).for_each(|(c, mut next)| {
-        for it in c {
-            let b = bucket(it.0);
-            // SAFETY: the (chunk, bucket) ranges computed above are disjoint and cover
-            // exactly 0..n, so every slot is written once and by one thread only.
-            unsafe { dst.at(next[b]).write(*it) };
-            next[b] += 1;
-        }
-    });
+    items
+        .par_chunks(chunk)
+        .zip(starts.into_par_iter())
+        .for_each(|(c, mut next)| {
+            for it in c {
+                let b = bucket(it.0);
+                // SAFETY: the (chunk, bucket) ranges computed above are disjoint and cover
+                // exactly 0..n, so every slot is written once and by one thread only.
+                unsafe { dst.at(next[b]).write(*it) };
+                next[b] += 1;
+            }
+        });
     // SAFETY: all n slots were initialised by the scatter.
     unsafe { out.set_len(n) };
 
@@ -134,10 +145,21 @@ mod tests {
     #[test]
     fn matches_a_plain_sort_on_skewed_keys() {
         let mut rng = SplitMix64::new(1);
-        for &(n, modulus) in &[(100_000usize, u64::MAX), (70_000, 1000), (50_000, 1), (40_000, 1 << 40)] {
-            let points: Vec<Point> = (0..n).map(|_| [(rng.next_u64() % 7) as f32, 0.5, 1.0]).collect();
+        for &(n, modulus) in &[
+            (100_000usize, u64::MAX),
+            (70_000, 1000),
+            (50_000, 1),
+            (40_000, 1 << 40),
+        ] {
+            let points: Vec<Point> = (0..n)
+                .map(|_| [(rng.next_u64() % 7) as f32, 0.5, 1.0])
+                .collect();
             let keys: Vec<u64> = (0..n).map(|_| rng.next_u64() % modulus).collect();
-            assert_eq!(sort_indices(&points, &keys), reference(&points, &keys), "n {n} mod {modulus}");
+            assert_eq!(
+                sort_indices(&points, &keys),
+                reference(&points, &keys),
+                "n {n} mod {modulus}"
+            );
         }
     }
 

@@ -9,7 +9,7 @@
 use crate::error::{invalid, Error, Result};
 use crate::lsh::{check_bins_rounds, CrossPolytope, RandomFrame};
 use crate::points::{bounds, check_finite, check_len, exact_mean, Point};
-use crate::sfc::{hilbert, morton, Grid, MAX_BITS};
+use crate::sfc::{morton, Grid, HilbertCurve, MAX_BITS};
 use crate::sort::sort_indices;
 use rayon::prelude::*;
 use std::cmp::Ordering;
@@ -132,18 +132,26 @@ pub fn check_window_size(window_size: usize) -> Result<()> {
 
 /// Hashes and sorts the points; see the module docs for the ordering guarantees.
 pub fn partition(points: &[Point], params: &PartitionParams) -> Result<Partition> {
-    check_bins_rounds(params.bins, params.rounds)?;
-    check_len(points)?;
-    check_finite(points)?;
-    let (keys, hashes) = match params.scheme {
-        Scheme::Paper => paper_keys(points, params)?,
-        Scheme::Morton => curve_keys(points, morton),
-        Scheme::Hilbert => curve_keys(points, |c| hilbert(c, MAX_BITS)),
-        Scheme::LshHilbert => lsh_hilbert_keys(points, params.seed),
-    };
+    let (keys, hashes) = partition_keys(points, params)?;
     Ok(Partition {
         order: sort_indices(points, &keys),
         hashes,
+    })
+}
+
+/// `(sort key, reported hash)` of every point: the first half of [`partition`].
+pub fn partition_keys(points: &[Point], params: &PartitionParams) -> Result<(Vec<u64>, Vec<u64>)> {
+    check_bins_rounds(params.bins, params.rounds)?;
+    check_len(points)?;
+    check_finite(points)?;
+    Ok(match params.scheme {
+        Scheme::Paper => paper_keys(points, params)?,
+        Scheme::Morton => curve_keys(points, morton),
+        Scheme::Hilbert => {
+            let curve = HilbertCurve::new(MAX_BITS);
+            curve_keys(points, |c| curve.index(c))
+        }
+        Scheme::LshHilbert => lsh_hilbert_keys(points, params.seed),
     })
 }
 
@@ -168,9 +176,10 @@ fn to_f64(p: &Point) -> [f64; 3] {
 /// Sort key and reported hash are the same curve index.
 fn curve_keys(points: &[Point], key: impl Fn([u32; 3]) -> u64 + Sync) -> (Vec<u64>, Vec<u64>) {
     let grid = bounding_grid(points, MAX_BITS);
+    let scale = grid.scale();
     let keys: Vec<u64> = points
         .par_iter()
-        .map(|p| key(grid.cell(to_f64(p))))
+        .map(|p| key(grid.cell_scaled(to_f64(p), scale)))
         .collect();
     (keys.clone(), keys)
 }
@@ -185,24 +194,36 @@ pub fn tie_bits(bins: usize) -> u32 {
     ((64 - bin_bits(bins)) / 3).min(MAX_BITS)
 }
 
+/// Points per parallel task of the paper scheme.
+const BLOCK: usize = 4096;
+
 fn paper_keys(points: &[Point], params: &PartitionParams) -> Result<(Vec<u64>, Vec<u64>)> {
     let cp = CrossPolytope::new(params.bins, params.rounds, params.seed)?;
     let mean = exact_mean(points);
     let tb = tie_bits(params.bins);
     let grid = bounding_grid(points, tb);
-    let pairs: Vec<(u64, u64)> = points
-        .par_iter()
-        .map_init(
-            || (vec![0.0; params.bins / 2], vec![0u32; params.rounds]),
-            |(v, h), p| {
-                let x = to_f64(p);
-                let c = [x[0] - mean[0], x[1] - mean[1], x[2] - mean[2]];
-                let bin = cp.hash(c, v, h) as u64;
-                ((bin << (3 * tb)) | hilbert(grid.cell(x), tb), bin)
-            },
-        )
-        .collect();
-    Ok(pairs.into_iter().unzip())
+    let curve = HilbertCurve::new(tb);
+    let scale = grid.scale();
+    let mut keys = vec![0u64; points.len()];
+    let mut bins = vec![0u64; points.len()];
+    points
+        .par_chunks(BLOCK)
+        .zip(keys.par_chunks_mut(BLOCK))
+        .zip(bins.par_chunks_mut(BLOCK))
+        .for_each(|((pts, keys), bins)| {
+            // Centred in f64, then rounded once to the f32 the hash works in.
+            let centred: Vec<[f32; 3]> = pts
+                .iter()
+                .map(|p| std::array::from_fn(|a| (p[a] as f64 - mean[a]) as f32))
+                .collect();
+            let mut h = vec![0u32; pts.len()];
+            cp.hash_centred(&centred, &mut h);
+            for (k, p) in pts.iter().enumerate() {
+                bins[k] = h[k] as u64;
+                keys[k] = (bins[k] << (3 * tb)) | curve.index(grid.cell_scaled(to_f64(p), scale));
+            }
+        });
+    Ok((keys, bins))
 }
 
 fn lsh_hilbert_keys(points: &[Point], seed: u64) -> (Vec<u64>, Vec<u64>) {
@@ -241,9 +262,11 @@ fn lsh_hilbert_keys(points: &[Point], seed: u64) -> (Vec<u64>, Vec<u64>) {
         side: 2.0 * extent,
         bits: MAX_BITS,
     };
+    let curve = HilbertCurve::new(MAX_BITS);
+    let scale = grid.scale();
     let keys: Vec<u64> = points
         .par_iter()
-        .map(|p| hilbert(grid.cell(rotated(p)), MAX_BITS))
+        .map(|p| curve.index(grid.cell_scaled(rotated(p), scale)))
         .collect();
     (keys.clone(), keys)
 }

@@ -94,7 +94,7 @@ pub fn lsh_projections<'py>(
     bins: usize,
     rounds: usize,
     seed: u64,
-) -> PyResult<Bound<'py, PyArray3<f64>>> {
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
     let cp = run(py, move || CrossPolytope::new(bins, rounds, seed))?;
     let arr = Array3::from_shape_vec((3, rounds, bins / 2), cp.projections().to_vec())
         .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?;
