@@ -4,6 +4,7 @@ The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released
 public API is this package.
 """
 
+from . import data
 from ._native import LahnetError, __version__
 from .geometry import (
     DEFAULT_SCHEME,
@@ -24,6 +25,7 @@ __all__ = [
     "LahnetError",
     "Windows",
     "__version__",
+    "data",
     "get_num_threads",
     "lsh_projections",
     "num_threads",

@@ -19,7 +19,8 @@ def as_points(points: Any, name: str = "points") -> npt.NDArray[np.float32]:
         raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{name} must have shape (N, 3), got {arr.shape}")
-    return np.ascontiguousarray(arr, dtype=np.float32)
+    with np.errstate(over="ignore"):  # values beyond float32 become inf, reported by the core
+        return np.ascontiguousarray(arr, dtype=np.float32)
 
 
 def positive_float(value: Any, name: str) -> float:

@@ -22,14 +22,20 @@ def _ms(start: float) -> float:
 def demo(args: argparse.Namespace) -> int:
     """Voxelise a generated room and partition it into windows with every scheme."""
     pts = synthetic_room(args.points, seed=args.seed)
-    print(f"lahnet {__version__} demo: synthetic room (seed {args.seed}), {len(pts)} points, "
-          f"{get_num_threads()} threads")
+    print(
+        f"lahnet {__version__} demo: synthetic room (seed {args.seed}), {len(pts)} points, "
+        f"{get_num_threads()} threads"
+    )
     t = time.perf_counter()
     voxels = voxel_downsample(pts, args.voxel_size)
-    print(f"voxel_downsample({args.voxel_size} m): {len(pts)} -> {len(voxels)} voxels "
-          f"in {_ms(t):.1f} ms")
-    print(f"partition into windows of {args.window_size} points "
-          f"(RMS radius: distance of a window's points to its centroid):")
+    print(
+        f"voxel_downsample({args.voxel_size} m): {len(pts)} -> {len(voxels)} voxels "
+        f"in {_ms(t):.1f} ms"
+    )
+    print(
+        f"partition into windows of {args.window_size} points "
+        f"(RMS radius: distance of a window's points to its centroid):"
+    )
     print(f"  {'scheme':<22}{'windows':>8}{'RMS radius (cm)':>17}{'time (ms)':>11}")
     for scheme in SCHEMES:
         t = time.perf_counter()
@@ -45,8 +51,12 @@ def demo(args: argparse.Namespace) -> int:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lahnet", description=__doc__)
     parser.add_argument("--version", action="version", version=f"lahnet {__version__}")
-    parser.add_argument("--threads", type=int, default=0,
-                        help="threads of the Rust core (0 = RAYON_NUM_THREADS or all CPUs)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="threads of the Rust core (0 = RAYON_NUM_THREADS or all CPUs)",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="run the pipeline on a generated scene")
     p.add_argument("--points", type=int, default=200_000, help="points in the generated room")

@@ -46,9 +46,7 @@ def voxel_downsample(
     return (kept, index) if return_index else kept
 
 
-def voxelize(
-    points: Any, voxel_size: float
-) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64]]:
+def voxelize(points: Any, voxel_size: float) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int64]]:
     """Integer voxel coordinates (K, 3) int32 of the occupied voxels, and the (K,) int64
     index of the input point kept for each (same voxels as :func:`voxel_downsample`)."""
     pts = as_points(points)
@@ -68,7 +66,7 @@ def partition(
     """Partition points into windows of ``window_size``: hash, sort by hash, cut.
 
     Schemes (see docs/windows.md for how compact each one's windows are):
-      * ``"paper"``: the paper's eqs. 2–3, literally: centred points, Gaussian
+      * ``"paper"``: the paper's eqs. 2-3, literally: centred points, Gaussian
         ``S`` of shape (3, rounds, bins/2), cross-polytope ``argmax(cat(PS, -PS))`` per
         round, the mode over rounds (ties: smallest bin), points of a bin ordered along a
         Hilbert curve.

@@ -64,11 +64,12 @@ def read_npz(path: PathLike) -> npt.NDArray[np.float32]:
 def read_kitti_bin(path: PathLike) -> npt.NDArray[np.float32]:
     """A KITTI velodyne scan: float32 records (x, y, z, reflectance)."""
     path = Path(path)
-    raw = np.fromfile(path, dtype="<f4")
-    if raw.size % 4:
+    size = path.stat().st_size
+    if size % 16:
         raise ValueError(
-            f"{path}: size {raw.size * 4} bytes is not a whole number of 16-byte KITTI records"
+            f"{path}: size {size} bytes is not a whole number of 16-byte KITTI records"
         )
+    raw = np.fromfile(path, dtype="<f4")
     return np.ascontiguousarray(raw.reshape(-1, 4)[:, :3])
 
 
@@ -80,7 +81,9 @@ def read_points(path: PathLike) -> npt.NDArray[np.float32]:
     path = Path(path)
     reader = _READERS.get(path.suffix.lower())
     if reader is None:
-        raise ValueError(f"{path}: unsupported suffix {path.suffix!r}; expected one of {sorted(_READERS)}")
+        raise ValueError(
+            f"{path}: unsupported suffix {path.suffix!r}; expected one of {sorted(_READERS)}"
+        )
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     return reader(path)

@@ -60,10 +60,10 @@ def synthetic_room(
         faces += _box(lo, lo + ext)
     # A table: a thin top on four legs.
     t0 = np.append(rng.uniform([0.5, 0.5], [w - 1.7, d - 1.3]), 0.72)
-    faces += _box(t0, t0 + [1.2, 0.8, 0.04])
+    faces += _box(t0, t0 + np.array([1.2, 0.8, 0.04]))
     for dx, dy in [(0.05, 0.05), (1.1, 0.05), (0.05, 0.7), (1.1, 0.7)]:
         leg = np.array([t0[0] + dx, t0[1] + dy, 0.0])
-        faces += _box(leg, leg + [0.05, 0.05, 0.72])[1:]
+        faces += _box(leg, leg + np.array([0.05, 0.05, 0.72]))[1:]
     areas = np.array([np.linalg.norm(np.cross(u, v)) for _, u, v in faces])
     cyl_r, cyl_h = 0.25, 1.1
     areas = np.append(areas, 2 * np.pi * cyl_r * cyl_h)

@@ -165,7 +165,7 @@ pub fn vote(h: &mut [u32]) -> u32 {
 }
 
 pub(crate) fn check_bins_rounds(bins: usize, rounds: usize) -> Result<()> {
-    if bins < 2 || bins % 2 != 0 {
+    if bins < 2 || !bins.is_multiple_of(2) {
         return invalid(format!("bins must be even and >= 2, got {bins}"));
     }
     if bins > MAX_BINS {

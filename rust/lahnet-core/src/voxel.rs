@@ -107,8 +107,8 @@ impl Packer {
     #[inline]
     fn pack(&self, c: &[i32; 3]) -> u128 {
         let mut key = 0u128;
-        for a in 0..3 {
-            key = (key << self.bits[a]) | (c[a] as i64 - self.min[a]) as u128;
+        for ((&v, &min), &bits) in c.iter().zip(&self.min).zip(&self.bits) {
+            key = (key << bits) | (v as i64 - min) as u128;
         }
         key
     }

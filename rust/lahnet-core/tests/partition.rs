@@ -18,7 +18,11 @@ fn cloud() -> impl Strategy<Value = Vec<Point>> {
         v.into_iter()
             .map(|(x, y, z, exact, e)| {
                 let j = if exact { 0.0 } else { e * 0.01 };
-                [x as f32 * 0.1 + j, y as f32 * 0.1 - j, z as f32 * 0.05 + j * 0.5]
+                [
+                    x as f32 * 0.1 + j,
+                    y as f32 * 0.1 - j,
+                    z as f32 * 0.05 + j * 0.5,
+                ]
             })
             .collect()
     })
@@ -29,15 +33,26 @@ fn scheme() -> impl Strategy<Value = Scheme> {
 }
 
 fn params(scheme: Scheme, seed: u64) -> PartitionParams {
-    PartitionParams { scheme, seed, ..Default::default() }
+    PartitionParams {
+        scheme,
+        seed,
+        ..Default::default()
+    }
 }
 
 fn on_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
-    rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(f)
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+        .install(f)
 }
 
 fn sorted_coords(points: &[Point], p: &Partition) -> Vec<[u32; 3]> {
-    p.order.iter().map(|&i| points[i as usize].map(f32::to_bits)).collect()
+    p.order
+        .iter()
+        .map(|&i| points[i as usize].map(f32::to_bits))
+        .collect()
 }
 
 proptest! {
@@ -97,7 +112,9 @@ fn paper_bin(c: [f32; 3], cp: &CrossPolytope) -> u32 {
     let mut per_round: Vec<u32> = (0..rounds)
         .map(|r| {
             let at = |a: usize, j: usize| s[(a * rounds + r) * half + j];
-            let v: Vec<f32> = (0..half).map(|j| c[0] * at(0, j) + c[1] * at(1, j) + c[2] * at(2, j)).collect();
+            let v: Vec<f32> = (0..half)
+                .map(|j| c[0] * at(0, j) + c[1] * at(1, j) + c[2] * at(2, j))
+                .collect();
             let full: Vec<f32> = v.iter().copied().chain(v.iter().map(|x| -x)).collect();
             (0..full.len()).fold(0, |best, j| if full[j] > full[best] { j } else { best }) as u32
         })
@@ -109,10 +126,21 @@ fn paper_bin(c: [f32; 3], cp: &CrossPolytope) -> u32 {
 fn paper_scheme_matches_brute_force_oracle() {
     let mut rng = lahnet_core::rng::SplitMix64::new(42);
     let points: Vec<Point> = (0..20_000)
-        .map(|_| [rng.uniform() as f32 * 4.0 - 1.0, rng.uniform() as f32 * 3.0, rng.uniform() as f32 * 2.5 + 0.5])
+        .map(|_| {
+            [
+                rng.uniform() as f32 * 4.0 - 1.0,
+                rng.uniform() as f32 * 3.0,
+                rng.uniform() as f32 * 2.5 + 0.5,
+            ]
+        })
         .collect();
     for (bins, rounds, seed) in [(64, 4, 0), (16, 3, 7), (2, 1, 3), (128, 6, 11)] {
-        let prm = PartitionParams { bins, rounds, scheme: Scheme::Paper, seed };
+        let prm = PartitionParams {
+            bins,
+            rounds,
+            scheme: Scheme::Paper,
+            seed,
+        };
         let (_, hashes) = partition_keys(&points, &prm).unwrap();
         let cp = CrossPolytope::new(bins, rounds, seed).unwrap();
         let mean = exact_mean(&points);
@@ -133,7 +161,9 @@ fn paper_scheme_matches_brute_force_oracle() {
 #[test]
 fn seeds_change_seeded_schemes_only() {
     let mut rng = lahnet_core::rng::SplitMix64::new(1);
-    let points: Vec<Point> = (0..3000).map(|_| [0, 1, 2].map(|_| rng.uniform() as f32)).collect();
+    let points: Vec<Point> = (0..3000)
+        .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32))
+        .collect();
     for scheme in Scheme::ALL {
         let a = partition(&points, &params(scheme, 1)).unwrap();
         let b = partition(&points, &params(scheme, 2)).unwrap();
@@ -145,7 +175,11 @@ fn seeds_change_seeded_schemes_only() {
 fn bad_input_is_an_error_not_a_panic() {
     let ok = vec![[0.0f32, 0.0, 0.0]; 4];
     for (bins, rounds) in [(7, 4), (0, 4), (1, 4), (64, 0), (64, 65)] {
-        let prm = PartitionParams { bins, rounds, ..Default::default() };
+        let prm = PartitionParams {
+            bins,
+            rounds,
+            ..Default::default()
+        };
         assert!(partition(&ok, &prm).is_err(), "bins {bins} rounds {rounds}");
     }
     let bad = vec![[0.0, f32::NAN, 0.0]];
@@ -161,7 +195,11 @@ fn large_clouds_are_thread_count_independent() {
     let points: Vec<Point> = (0..120_000)
         .map(|i| {
             let p = [0, 1, 2].map(|_| (rng.uniform() * 40.0).floor() as f32 * 0.05);
-            if i % 3 == 0 { [p[0], p[1], 0.0] } else { p } // a floor plane: many equal keys
+            if i % 3 == 0 {
+                [p[0], p[1], 0.0]
+            } else {
+                p
+            } // a floor plane: many equal keys
         })
         .collect();
     for scheme in Scheme::ALL {

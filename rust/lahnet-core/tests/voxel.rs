@@ -7,7 +7,9 @@ use std::collections::HashMap;
 fn oracle(points: &[Point], v: f64) -> Vec<u32> {
     let mut first: HashMap<[i64; 3], u32> = HashMap::new();
     for (i, p) in points.iter().enumerate() {
-        first.entry(p.map(|x| (x as f64 / v).floor() as i64)).or_insert(i as u32);
+        first
+            .entry(p.map(|x| (x as f64 / v).floor() as i64))
+            .or_insert(i as u32);
     }
     let mut idx: Vec<u32> = first.into_values().collect();
     idx.sort_unstable();
@@ -37,6 +39,11 @@ proptest! {
 #[test]
 fn large_cloud_matches_oracle() {
     let mut rng = lahnet_core::rng::SplitMix64::new(3);
-    let points: Vec<Point> = (0..200_000).map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0)).collect();
-    assert_eq!(voxel_downsample(&points, 0.025).unwrap().indices, oracle(&points, 0.025));
+    let points: Vec<Point> = (0..200_000)
+        .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
+        .collect();
+    assert_eq!(
+        voxel_downsample(&points, 0.025).unwrap().indices,
+        oracle(&points, 0.025)
+    );
 }

@@ -15,9 +15,13 @@ pub fn points(arr: &PyReadonlyArray2<'_, f32>) -> PyResult<Vec<[f32; 3]>> {
             shape[0], shape[1]
         )));
     }
-    let flat = arr.as_slice().map_err(|_| {
-        PyValueError::new_err("points must be C-contiguous (use numpy.ascontiguousarray)")
-    })?;
+    // `as_slice` also accepts Fortran order, whose rows are not consecutive triples.
+    let not_c =
+        || PyValueError::new_err("points must be C-contiguous (use numpy.ascontiguousarray)");
+    if !arr.is_c_contiguous() {
+        return Err(not_c());
+    }
+    let flat = arr.as_slice().map_err(|_| not_c())?;
     Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
@@ -31,7 +35,7 @@ pub fn mat<'py, T: numpy::Element>(
     v: Vec<T>,
     cols: usize,
 ) -> PyResult<Bound<'py, PyArray2<T>>> {
-    let rows = if cols == 0 { 0 } else { v.len() / cols };
+    let rows = v.len().checked_div(cols).unwrap_or(0);
     let arr = Array2::from_shape_vec((rows, cols), v)
         .map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(arr.into_pyarray(py))

@@ -101,12 +101,11 @@ pub fn lsh_projections<'py>(
     Ok(arr.into_pyarray(py))
 }
 
+type FrameOut<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>);
+
 /// The `lsh-hilbert` scheme's frame for a seed: `(rotation (3,3), shift (3,))`.
 #[pyfunction]
-pub fn random_frame<'py>(
-    py: Python<'py>,
-    seed: u64,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray1<f64>>)> {
+pub fn random_frame<'py>(py: Python<'py>, seed: u64) -> PyResult<FrameOut<'py>> {
     let f = RandomFrame::new(seed);
     let rot: Vec<f64> = f.rotation.iter().flatten().copied().collect();
     Ok((mat(py, rot, 3)?, vec1(py, f.shift.to_vec())))

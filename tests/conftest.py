@@ -1,0 +1,41 @@
+"""Shared fixtures: synthetic clouds, and the real 3DMatch fragments in ../shared when present."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("LAHNET_SHARED", REPO.parent / "shared"))
+REAL = SHARED / "data" / "real" / "3dmatch_7-scenes-redkitchen"
+
+
+@pytest.fixture(scope="session")
+def real_dir() -> Path:
+    if not (REAL / "cloud_bin_0.ply").is_file():
+        pytest.skip(
+            f"real 3DMatch fragments not found at {REAL} (they live in the project's shared/ "
+            "folder, not in the repository; set LAHNET_SHARED to point elsewhere)"
+        )
+    return REAL
+
+
+@pytest.fixture(scope="session")
+def real_cloud(real_dir: Path) -> np.ndarray:
+    """cloud_bin_0 of 7-scenes-redkitchen, full resolution (258k points)."""
+    return lr.read_points(real_dir / "cloud_bin_0.ply")
+
+
+@pytest.fixture(scope="session")
+def room() -> np.ndarray:
+    return lr.data.synthetic_room(60_000, seed=3)
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
