@@ -1,0 +1,144 @@
+"""The partition algorithm written the way a numpy or torch user would vectorise it.
+
+These are the comparison points of bench_geometry.py: the same steps as the Rust core
+(centre, hash, vote, Hilbert tie key, sort, cut), each done with whole-array operations.
+They are not bit-exact copies (``lahnet_rs.reference`` is): the mean is a plain float
+mean, the projection a BLAS matmul, and ties between equal keys go to the sort's order.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lahnet_rs import reference
+from lahnet_rs.geometry import lsh_projections, random_frame
+
+TIE_BITS = 19  # Hilbert tie-break bits beside 64 bins, as in the core
+BITS = 21
+
+
+def _chunk(order, window_size: int, xp):
+    n = order.shape[0]
+    w = -(-n // window_size)
+    if xp is np:
+        index = np.full(w * window_size, -1, dtype=np.int64)
+    else:
+        index = xp.full((w * window_size,), -1, dtype=xp.int64)
+    index[:n] = order
+    return index.reshape(w, window_size)
+
+
+def _vote_np(h: np.ndarray, bins: int) -> np.ndarray:
+    counts = (h[:, :, None] == h[:, None, :]).sum(axis=2)
+    best = (counts * bins + (bins - 1 - h)).argmax(axis=1)
+    return np.take_along_axis(h, best[:, None], axis=1)[:, 0]
+
+
+def _cells_np(p: np.ndarray, bits: int) -> np.ndarray:
+    lo, hi = p.min(0), p.max(0)
+    return reference.grid_cells(p, lo, float((hi - lo).max()), bits)
+
+
+def numpy_partition(p32: np.ndarray, window_size: int, scheme: str, bins=64, rounds=4, seed=0):
+    p = p32.astype(np.float64)
+    if scheme == "paper":
+        s = lsh_projections(bins, rounds, seed)
+        c = (p - p.mean(0)).astype(np.float32)
+        v = (c @ s.reshape(3, -1)).reshape(len(c), rounds, bins // 2)
+        h = _vote_np(np.concatenate([v, -v], axis=2).argmax(axis=2), bins)
+        tie = reference.hilbert(_cells_np(p, TIE_BITS), TIE_BITS)
+        key = (h.astype(np.uint64) << np.uint64(3 * TIE_BITS)) | tie
+    elif scheme == "hilbert":
+        key = reference.hilbert(_cells_np(p, BITS), BITS)
+    elif scheme == "morton":
+        key = reference.morton(_cells_np(p, BITS))
+    elif scheme == "lsh-hilbert":
+        r, shift = random_frame(seed)
+        y = (p - (p.min(0) + p.max(0)) * 0.5) @ r.T
+        lo, hi = y.min(0), y.max(0)
+        ext = float((hi - lo).max())
+        key = reference.hilbert(reference.grid_cells(y, lo - shift * ext, 2 * ext, BITS), BITS)
+    else:
+        raise ValueError(scheme)
+    return _chunk(np.argsort(key, kind="stable"), window_size, np)
+
+
+def _hilbert_torch(cells, bits: int):
+    import torch
+
+    x = [cells[:, a].clone() for a in range(3)]
+    q = 1 << (bits - 1)
+    while q > 1:
+        p = q - 1
+        for i in range(3):
+            hit = (x[i] & q) != 0
+            if i == 0:
+                x[0] = torch.where(hit, x[0] ^ p, x[0])
+                continue
+            t = (x[0] ^ x[i]) & p
+            x0 = torch.where(hit, x[0] ^ p, x[0] ^ t)
+            x[i] = torch.where(hit, x[i], x[i] ^ t)
+            x[0] = x0
+        q >>= 1
+    x[1] = x[1] ^ x[0]
+    x[2] = x[2] ^ x[1]
+    t = torch.zeros_like(x[0])
+    q = 1 << (bits - 1)
+    while q > 1:
+        t = t ^ torch.where((x[2] & q) != 0, q - 1, 0)
+        q >>= 1
+    return _morton_torch(torch.stack([v ^ t for v in x], 1))
+
+
+def _spread_torch(v):
+    x = v & 0x1FFFFF
+    for shift, mask in (
+        (32, 0x001F00000000FFFF),
+        (16, 0x001F0000FF0000FF),
+        (8, 0x100F00F00F00F00F),
+        (4, 0x10C30C30C30C30C3),
+        (2, 0x1249249249249249),
+    ):
+        x = (x | (x << shift)) & mask
+    return x
+
+
+def _morton_torch(c):
+    return (_spread_torch(c[:, 0]) << 2) | (_spread_torch(c[:, 1]) << 1) | _spread_torch(c[:, 2])
+
+
+def _cells_torch(p, bits: int, lo=None, side=None):
+    import torch
+
+    if lo is None:
+        lo, hi = p.min(0).values, p.max(0).values
+        side = float((hi - lo).max())
+    q = torch.floor((p - lo) * (float(1 << bits) / side))
+    return q.clamp(0, (1 << bits) - 1).to(torch.int64)
+
+
+def torch_partition(p32: np.ndarray, window_size: int, scheme: str, bins=64, rounds=4, seed=0):
+    import torch
+
+    p = torch.from_numpy(p32).to(torch.float64)
+    if scheme == "paper":
+        s = torch.from_numpy(lsh_projections(bins, rounds, seed))
+        c = (p - p.mean(0)).to(torch.float32)
+        v = (c @ s.reshape(3, -1)).reshape(len(c), rounds, bins // 2)
+        h = torch.cat([v, -v], dim=2).argmax(dim=2)
+        counts = (h[:, :, None] == h[:, None, :]).sum(2)
+        h = h.gather(1, (counts * bins + (bins - 1 - h)).argmax(1, keepdim=True))[:, 0]
+        key = (h << (3 * TIE_BITS)) | _hilbert_torch(_cells_torch(p, TIE_BITS), TIE_BITS)
+    elif scheme == "hilbert":
+        key = _hilbert_torch(_cells_torch(p, BITS), BITS)
+    elif scheme == "morton":
+        key = _morton_torch(_cells_torch(p, BITS))
+    elif scheme == "lsh-hilbert":
+        r, shift = (torch.from_numpy(a) for a in random_frame(seed))
+        y = (p - (p.min(0).values + p.max(0).values) * 0.5) @ r.T
+        lo, hi = y.min(0).values, y.max(0).values
+        ext = float((hi - lo).max())
+        key = _hilbert_torch(_cells_torch(y, BITS, lo - shift * ext, 2 * ext), BITS)
+    else:
+        raise ValueError(scheme)
+    return _chunk(torch.argsort(key, stable=True), window_size, torch)
