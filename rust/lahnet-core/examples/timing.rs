@@ -21,6 +21,20 @@ fn main() {
             ]
         })
         .collect();
+    let keys: Vec<u64> = (0..n).map(|_| rng.next_u64() >> 1).collect();
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let t = Instant::now();
+        let o = pool.install(|| lahnet_core::sort::sort_indices(&pts, &keys));
+        println!(
+            "sort_indices, random keys, {threads} threads: {:.1} ms ({})",
+            t.elapsed().as_secs_f64() * 1e3,
+            o[0]
+        );
+    }
     let grid = bounding_grid(&pts, MAX_BITS);
     let t = Instant::now();
     let h: u64 = pts

@@ -26,7 +26,7 @@ pub struct CrossPolytope {
     s: Vec<f32>,
 }
 
-/// Points hashed together, one per SIMD lane.
+/// Points hashed together, one per SIMD lane (the AVX2 width).
 pub const LANES: usize = 8;
 
 impl CrossPolytope {
@@ -72,15 +72,15 @@ impl CrossPolytope {
     /// [`Self::hash_round`] for `LANES` points at once (`c[axis][lane]`), written as
     /// selects over fixed-size arrays so that the compiler vectorises across points.
     #[inline(always)]
-    pub fn hash_round_lanes(&self, c: &[[f32; LANES]; 3], round: usize) -> [u32; LANES] {
+    pub fn hash_round_lanes<const L: usize>(&self, c: &[[f32; L]; 3], round: usize) -> [u32; L] {
         let (sx, sy, sz) = (self.row(0, round), self.row(1, round), self.row(2, round));
-        let mut max_v = [f32::NEG_INFINITY; LANES];
-        let mut min_v = [f32::INFINITY; LANES];
-        let mut arg_max = [0u32; LANES];
-        let mut arg_min = [0u32; LANES];
+        let mut max_v = [f32::NEG_INFINITY; L];
+        let mut min_v = [f32::INFINITY; L];
+        let mut arg_max = [0u32; L];
+        let mut arg_min = [0u32; L];
         for j in 0..self.half {
             let (a, b, d) = (sx[j], sy[j], sz[j]);
-            for k in 0..LANES {
+            for k in 0..L {
                 let v = c[0][k] * a + c[1][k] * b + c[2][k] * d;
                 let up = v > max_v[k];
                 max_v[k] = if up { v } else { max_v[k] };
@@ -102,8 +102,8 @@ impl CrossPolytope {
 
     /// Voted bins of `LANES` centred points over all rounds (see [`vote`]).
     #[inline(always)]
-    pub fn hash_lanes(&self, c: &[[f32; LANES]; 3]) -> [u32; LANES] {
-        let mut per_round = [[0u32; LANES]; MAX_ROUNDS];
+    pub fn hash_lanes<const L: usize>(&self, c: &[[f32; L]; 3]) -> [u32; L] {
+        let mut per_round = [[0u32; L]; MAX_ROUNDS];
         for (r, slot) in per_round.iter_mut().enumerate().take(self.rounds) {
             *slot = self.hash_round_lanes(c, r);
         }
@@ -117,30 +117,38 @@ impl CrossPolytope {
     }
 
     /// Voted bins of centred points `c`, written to `out`; uses AVX2 when the CPU has it
-    /// (the arithmetic is the same IEEE single precision either way, so are the bins).
+    /// (the arithmetic is the same IEEE single precision on every path, so are the bins).
+    /// An AVX-512 path with 16 lanes measured slower here.
     pub fn hash_centred(&self, c: &[[f32; 3]], out: &mut [u32]) {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked just above.
-            return unsafe { self.hash_centred_avx2(c, out) };
+        {
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU supports AVX2, checked just above.
+                return unsafe { self.hash_centred_avx2(c, out) };
+            }
         }
-        self.hash_centred_portable(c, out)
+        self.hash_centred_portable::<LANES>(c, out)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     unsafe fn hash_centred_avx2(&self, c: &[[f32; 3]], out: &mut [u32]) {
-        self.hash_centred_portable(c, out)
+        self.hash_centred_portable::<LANES>(c, out)
     }
 
     #[inline(always)]
-    fn hash_centred_portable(&self, c: &[[f32; 3]], out: &mut [u32]) {
-        for (pts, out) in c.chunks(LANES).zip(out.chunks_mut(LANES)) {
-            let lanes: [[f32; LANES]; 3] =
+    fn hash_centred_portable<const L: usize>(&self, c: &[[f32; 3]], out: &mut [u32]) {
+        for (pts, out) in c.chunks(L).zip(out.chunks_mut(L)) {
+            let lanes: [[f32; L]; 3] =
                 std::array::from_fn(|a| std::array::from_fn(|k| pts.get(k).map_or(0.0, |p| p[a])));
             let h = self.hash_lanes(&lanes);
             out.copy_from_slice(&h[..out.len()]);
         }
+    }
+
+    /// [`Self::hash_centred`] on the portable path only (for tests of the dispatch).
+    pub fn hash_centred_scalar(&self, c: &[[f32; 3]], out: &mut [u32]) {
+        self.hash_centred_portable::<1>(c, out)
     }
 }
 
@@ -276,6 +284,19 @@ mod tests {
                 .collect();
             assert_eq!(voted[k], vote(&mut h));
         }
+    }
+
+    #[test]
+    fn every_simd_path_gives_the_same_bins() {
+        let cp = CrossPolytope::new(64, 4, 5).unwrap();
+        let mut rng = SplitMix64::new(4);
+        let c: Vec<[f32; 3]> = (0..1001)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 - 0.5))
+            .collect();
+        let (mut fast, mut slow) = (vec![0; c.len()], vec![0; c.len()]);
+        cp.hash_centred(&c, &mut fast);
+        cp.hash_centred_scalar(&c, &mut slow);
+        assert_eq!(fast, slow);
     }
 
     #[test]

@@ -39,8 +39,10 @@ impl Grid {
     /// [`Self::cell`] with `scale` computed once by the caller.
     #[inline]
     pub fn cell_scaled(&self, p: [f64; 3], scale: f64) -> [u32; 3] {
-        let top = ((1u64 << self.bits) - 1) as f64;
-        std::array::from_fn(|a| ((p[a] - self.origin[a]) * scale).floor().clamp(0.0, top) as u32)
+        let top = (1i64 << self.bits) - 1;
+        // `as i64` truncates toward zero (and saturates); after the clamp that equals
+        // floor-then-clamp for every finite value, without a libm `floor` call.
+        std::array::from_fn(|a| (((p[a] - self.origin[a]) * scale) as i64).clamp(0, top) as u32)
     }
 }
 

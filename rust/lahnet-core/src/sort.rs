@@ -1,9 +1,9 @@
-//! Parallel sort of point indices by a `u64` key with an exact-coordinate tie-break.
+//! Parallel sort of indices by a `u64` key with a tie-break between equal keys.
 //!
 //! One parallel scatter pass buckets the items by the top bits of their key (an MSD radix
-//! step), then the buckets, each small enough for cache, are sorted independently with the
-//! full comparator. The order is a total one, `(key, coordinates, index)`, so the result
-//! does not depend on the bucketing or on the thread count.
+//! step), then the buckets, each small enough for cache, are sorted independently: by key,
+//! then runs of equal keys by the tie-break. With a total tie-break (ending in the index)
+//! the result does not depend on the bucketing or on the thread count.
 
 use crate::points::Point;
 use crate::windows::coord_cmp;
@@ -19,34 +19,43 @@ const PER_BUCKET: usize = 256;
 /// Scatter chunks: enough to keep every thread busy, few enough for cheap histograms.
 const CHUNKS: usize = 64;
 
-#[inline]
-fn cmp(points: &[Point], a: &Item, b: &Item) -> Ordering {
-    a.0.cmp(&b.0)
-        .then_with(|| coord_cmp(&points[a.1 as usize], &points[b.1 as usize]))
-        .then(a.1.cmp(&b.1))
-}
-
-/// Indices `0..keys.len()` sorted by `(keys[i], points[i], i)`.
+/// Indices `0..keys.len()` sorted by `(keys[i], points[i], i)`: the window order.
 pub fn sort_indices(points: &[Point], keys: &[u64]) -> Vec<u32> {
     debug_assert_eq!(points.len(), keys.len());
-    let mut items: Vec<Item> = keys
-        .par_iter()
-        .enumerate()
-        .map(|(i, &k)| (k, i as u32))
-        .collect();
-    if items.len() < SMALL {
-        items.par_sort_unstable_by(|a, b| cmp(points, a, b));
-    } else {
-        items = bucket_sort(points, items);
-    }
-    items.into_par_iter().map(|(_, i)| i).collect()
+    let tie = |a: u32, b: u32| coord_cmp(&points[a as usize], &points[b as usize]).then(a.cmp(&b));
+    sort_by_key_then(keys, tie)
+        .into_par_iter()
+        .map(|(_, i)| i)
+        .collect()
 }
 
-fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
-    let n = items.len();
-    let (lo, hi) = items
+/// `(key, index)` pairs sorted by key, equal keys by `tie(index_a, index_b)`.
+pub fn sort_by_key_then<F>(keys: &[u64], tie: F) -> Vec<(u64, u32)>
+where
+    F: Fn(u32, u32) -> Ordering + Sync,
+{
+    let cmp = |a: &Item, b: &Item| a.0.cmp(&b.0).then_with(|| tie(a.1, b.1));
+    if keys.len() < SMALL {
+        let mut items: Vec<Item> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| (k, i as u32))
+            .collect();
+        items.par_sort_unstable_by(cmp);
+        items
+    } else {
+        bucket_sort(keys, &tie)
+    }
+}
+
+fn bucket_sort<F>(keys: &[u64], tie: &F) -> Vec<Item>
+where
+    F: Fn(u32, u32) -> Ordering + Sync,
+{
+    let n = keys.len();
+    let (lo, hi) = keys
         .par_iter()
-        .fold(|| (u64::MAX, 0), |(l, h), it| (l.min(it.0), h.max(it.0)))
+        .fold(|| (u64::MAX, 0), |(l, h), &k| (l.min(k), h.max(k)))
         .reduce(|| (u64::MAX, 0), |(l, h), (l2, h2)| (l.min(l2), h.max(h2)));
     let range_bits = u64::BITS - (hi - lo).leading_zeros();
     let bucket_bits = (n / PER_BUCKET)
@@ -60,12 +69,12 @@ fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
 
     // Histogram of every chunk, then each chunk's start offset inside every bucket.
     let chunk = n.div_ceil(CHUNKS);
-    let hists: Vec<Vec<u32>> = items
+    let hists: Vec<Vec<u32>> = keys
         .par_chunks(chunk)
         .map(|c| {
             let mut h = vec![0u32; buckets];
-            for it in c {
-                h[bucket(it.0)] += 1;
+            for &k in c {
+                h[bucket(k)] += 1;
             }
             h
         })
@@ -84,15 +93,15 @@ fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
 
     let mut out: Vec<Item> = Vec::with_capacity(n);
     let dst = SyncPtr(out.as_mut_ptr());
-    items
-        .par_chunks(chunk)
+    keys.par_chunks(chunk)
         .zip(starts.into_par_iter())
-        .for_each(|(c, mut next)| {
-            for it in c {
-                let b = bucket(it.0);
+        .enumerate()
+        .for_each(|(ci, (c, mut next))| {
+            for (j, &k) in c.iter().enumerate() {
+                let b = bucket(k);
                 // SAFETY: the (chunk, bucket) ranges computed above are disjoint and cover
                 // exactly 0..n, so every slot is written once and by one thread only.
-                unsafe { dst.at(next[b]).write(*it) };
+                unsafe { dst.at(next[b]).write((k, (ci * chunk + j) as u32)) };
                 next[b] += 1;
             }
         });
@@ -109,12 +118,28 @@ fn bucket_sort(points: &[Point], items: Vec<Item>) -> Vec<Item> {
     let big = n / rayon::current_num_threads().max(1) / 4;
     slices.into_par_iter().for_each(|s| {
         if s.len() > big {
-            s.par_sort_unstable_by(|a, b| cmp(points, a, b));
+            s.par_sort_unstable_by(|a, b| a.0.cmp(&b.0).then_with(|| tie(a.1, b.1)));
         } else {
-            s.sort_unstable_by(|a, b| cmp(points, a, b));
+            sort_small(s, tie);
         }
     });
     out
+}
+
+/// Sorts by key alone (a cheap comparison), then the runs of equal keys by `tie`.
+fn sort_small<F: Fn(u32, u32) -> Ordering>(s: &mut [Item], tie: &F) {
+    s.sort_unstable_by_key(|it| it.0);
+    let mut i = 0;
+    while i < s.len() {
+        let mut j = i + 1;
+        while j < s.len() && s[j].0 == s[i].0 {
+            j += 1;
+        }
+        if j - i > 1 {
+            s[i..j].sort_unstable_by(|a, b| tie(a.1, b.1));
+        }
+        i = j;
+    }
 }
 
 #[derive(Clone, Copy)]
@@ -138,7 +163,13 @@ mod tests {
 
     fn reference(points: &[Point], keys: &[u64]) -> Vec<u32> {
         let mut idx: Vec<u32> = (0..keys.len() as u32).collect();
-        idx.sort_by(|&a, &b| cmp(points, &(keys[a as usize], a), &(keys[b as usize], b)));
+        idx.sort_by(|&a, &b| {
+            let (i, j) = (a as usize, b as usize);
+            keys[i]
+                .cmp(&keys[j])
+                .then(coord_cmp(&points[i], &points[j]))
+                .then(a.cmp(&b))
+        });
         idx
     }
 

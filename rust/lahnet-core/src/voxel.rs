@@ -3,6 +3,7 @@
 
 use crate::error::{invalid, Error, Result};
 use crate::points::{check_finite, check_len, Point};
+use crate::sort::sort_by_key_then;
 use rayon::prelude::*;
 
 /// Voxel coordinates beyond ±2^31 mean a voxel size far too small for the cloud.
@@ -17,25 +18,40 @@ pub struct VoxelGrid {
     pub coords: Vec<[i32; 3]>,
 }
 
-/// The voxel of a point: `floor(p / voxel_size)` in `f64`.
+/// The voxel of every point: `floor(p / voxel_size)` in `f64`.
 pub fn voxel_coords(points: &[Point], voxel_size: f64) -> Result<Vec<[i32; 3]>> {
     check_voxel_size(voxel_size)?;
     check_len(points)?;
     check_finite(points)?;
-    let raw: Vec<[f64; 3]> = points
-        .par_iter()
-        .map(|p| p.map(|v| (v as f64 / voxel_size).floor()))
-        .collect();
-    if let Some(row) = raw
-        .par_iter()
-        .position_first(|c| c.iter().any(|v| v.abs() > COORD_LIMIT))
-    {
-        return Err(Error::TooLarge(format!(
+    let coords: Option<Vec<[i32; 3]>> =
+        points.par_iter().map(|p| voxel_of(p, voxel_size)).collect();
+    coords.ok_or_else(|| {
+        let row = points
+            .iter()
+            .position(|p| voxel_of(p, voxel_size).is_none())
+            .unwrap_or(0);
+        Error::TooLarge(format!(
             "voxel_size {voxel_size} is too small for the coordinates of row {row}: \
              voxel indices would exceed 2^31"
-        )));
+        ))
+    })
+}
+
+/// `floor(p / v)` per axis, or `None` beyond the `i32` range. The floor is written out
+/// (truncate, then step down for negative fractions) because the baseline x86-64 target
+/// has no rounding instruction and would call libm for every coordinate.
+#[inline]
+fn voxel_of(p: &Point, v: f64) -> Option<[i32; 3]> {
+    let mut c = [0i32; 3];
+    for (out, &x) in c.iter_mut().zip(p) {
+        let q = x as f64 / v;
+        if !(q.abs() <= COORD_LIMIT) {
+            return None;
+        }
+        let t = q as i64;
+        *out = (if (t as f64) > q { t - 1 } else { t }) as i32;
     }
-    Ok(raw.into_par_iter().map(|c| c.map(|v| v as i32)).collect())
+    Some(c)
 }
 
 pub fn check_voxel_size(voxel_size: f64) -> Result<()> {
@@ -54,17 +70,42 @@ pub fn voxel_downsample(points: &[Point], voxel_size: f64) -> Result<VoxelGrid> 
         return Ok(VoxelGrid::default());
     }
     let packer = Packer::new(&coords);
-    let mut indices = if packer.total_bits() <= 64 {
-        first_per_key(&coords, |c| packer.pack(c) as u64)
+    let first = if packer.total_bits() <= 64 {
+        let keys: Vec<u64> = coords.par_iter().map(|c| packer.pack(c) as u64).collect();
+        let sorted = sort_by_key_then(&keys, |a, b| a.cmp(&b));
+        run_heads(&sorted)
     } else {
-        first_per_key(&coords, |c| packer.pack(c))
+        let mut items: Vec<(u128, u32)> = coords
+            .par_iter()
+            .enumerate()
+            .map(|(i, c)| (packer.pack(c), i as u32))
+            .collect();
+        items.par_sort_unstable();
+        run_heads(&items)
     };
-    indices.par_sort_unstable();
+    // Kept points in input order: mark the first point of every voxel, then scan.
+    let mut keep = vec![false; coords.len()];
+    for i in first {
+        keep[i as usize] = true;
+    }
+    let indices: Vec<u32> = (0..coords.len() as u32)
+        .into_par_iter()
+        .filter(|&i| keep[i as usize])
+        .collect();
     let kept = indices.par_iter().map(|&i| coords[i as usize]).collect();
     Ok(VoxelGrid {
         indices,
         coords: kept,
     })
+}
+
+/// The index of the first item of every run of equal keys in a sorted slice.
+fn run_heads<K: PartialEq + Sync>(items: &[(K, u32)]) -> Vec<u32> {
+    (0..items.len())
+        .into_par_iter()
+        .filter(|&k| k == 0 || items[k].0 != items[k - 1].0)
+        .map(|k| items[k].1)
+        .collect()
 }
 
 /// Packs voxel coordinates, offset by their minimum, into one integer key.
@@ -112,25 +153,6 @@ impl Packer {
         }
         key
     }
-}
-
-/// For each distinct key, the smallest index that has it (unordered).
-fn first_per_key<K, F>(coords: &[[i32; 3]], key: F) -> Vec<u32>
-where
-    K: Ord + Copy + Send + Sync,
-    F: Fn(&[i32; 3]) -> K + Sync,
-{
-    let mut items: Vec<(K, u32)> = coords
-        .par_iter()
-        .enumerate()
-        .map(|(i, c)| (key(c), i as u32))
-        .collect();
-    items.par_sort_unstable();
-    (0..items.len())
-        .into_par_iter()
-        .filter(|&k| k == 0 || items[k].0 != items[k - 1].0)
-        .map(|k| items[k].1)
-        .collect()
 }
 
 #[cfg(test)]
