@@ -45,7 +45,7 @@ fn voxel_of(p: &Point, v: f64) -> Option<[i32; 3]> {
     let mut c = [0i32; 3];
     for (out, &x) in c.iter_mut().zip(p) {
         let q = x as f64 / v;
-        if !(q.abs() <= COORD_LIMIT) {
+        if q.abs() > COORD_LIMIT {
             return None;
         }
         let t = q as i64;
