@@ -3,7 +3,9 @@
     python3 benches/bench_geometry.py [--sizes 10000,100000,1000000] [--threads 0]
 
 Prints, for each size: `partition` (every scheme) against the same algorithm in
-vectorised numpy and torch (benches/baselines.py), and `voxel_downsample` against Open3D's
+vectorised numpy and torch (benches/baselines.py) -- and, as "paper/bins", lahnet's
+paper scheme against the cheapest numpy/torch reading of the paper (voted bins, argsort,
+no tie key) -- and `voxel_downsample` against Open3D's
 `voxel_down_sample` (skipped when Open3D is absent). Times are the best of several runs;
 ratios are reference time / lahnet time. Writes results/bench_geometry.json.
 """
@@ -91,24 +93,26 @@ def main() -> int:
     for n in sizes:
         pts = lr.data.synthetic_room(n, seed=n)
         reps = 3 if n >= 1_000_000 else 10
-        for scheme in lr.SCHEMES:
-            few = max(1, reps // 3)
+        # (label, lahnet scheme, baseline scheme)
+        cases = [(s, s, s) for s in lr.SCHEMES] + [("paper/bins", "paper", "paper-bins")]
+        for label, scheme, base in cases:
+            few = max(2, reps // 3)
             t_lr = best(lr.partition, reps * 2, pts, m, scheme=scheme)
-            t_np = best(baselines.numpy_partition, few, pts, m, scheme)
-            t_th = best(baselines.torch_partition, few, pts, m, scheme) if torch else math.nan
+            t_np = best(baselines.numpy_partition, few, pts, m, base)
+            t_th = best(baselines.torch_partition, few, pts, m, base) if torch else math.nan
             per = t_lr / (n * math.log2(n)) * 1e9
             rows.append(
                 {
                     "op": "partition",
                     "n": n,
-                    "scheme": scheme,
+                    "scheme": label,
                     "lahnet_s": t_lr,
                     "numpy_s": t_np,
                     "torch_s": t_th,
                 }
             )
             print(
-                f"{n:>9} {scheme:<12}{t_lr * 1e3:>9.2f}{t_np * 1e3:>10.1f}{t_np / t_lr:>7.1f}x"
+                f"{n:>9} {label:<12}{t_lr * 1e3:>9.2f}{t_np * 1e3:>10.1f}{t_np / t_lr:>7.1f}x"
                 f"{t_th * 1e3:>10.1f}{t_th / t_lr:>7.1f}x{per:>15.3f}"
             )
     print("\nvoxel_downsample (2.5 cm); times in ms, ratio = Open3D / lahnet")
