@@ -74,47 +74,11 @@ def numpy_partition(p32: np.ndarray, window_size: int, scheme: str, bins=64, rou
 
 
 def _hilbert_torch(cells, bits: int):
-    import torch
-
-    x = [cells[:, a].clone() for a in range(3)]
-    q = 1 << (bits - 1)
-    while q > 1:
-        p = q - 1
-        for i in range(3):
-            hit = (x[i] & q) != 0
-            if i == 0:
-                x[0] = torch.where(hit, x[0] ^ p, x[0])
-                continue
-            t = (x[0] ^ x[i]) & p
-            x0 = torch.where(hit, x[0] ^ p, x[0] ^ t)
-            x[i] = torch.where(hit, x[i], x[i] ^ t)
-            x[0] = x0
-        q >>= 1
-    x[1] = x[1] ^ x[0]
-    x[2] = x[2] ^ x[1]
-    t = torch.zeros_like(x[0])
-    q = 1 << (bits - 1)
-    while q > 1:
-        t = t ^ torch.where((x[2] & q) != 0, q - 1, 0)
-        q >>= 1
-    return _morton_torch(torch.stack([v ^ t for v in x], 1))
+    return reference.hilbert_xyz(cells[:, 0], cells[:, 1], cells[:, 2], bits)
 
 
-def _spread_torch(v):
-    x = v & 0x1FFFFF
-    for shift, mask in (
-        (32, 0x001F00000000FFFF),
-        (16, 0x001F0000FF0000FF),
-        (8, 0x100F00F00F00F00F),
-        (4, 0x10C30C30C30C30C3),
-        (2, 0x1249249249249249),
-    ):
-        x = (x | (x << shift)) & mask
-    return x
-
-
-def _morton_torch(c):
-    return (_spread_torch(c[:, 0]) << 2) | (_spread_torch(c[:, 1]) << 1) | _spread_torch(c[:, 2])
+def _morton_torch(cells):
+    return reference.morton_xyz(cells[:, 0], cells[:, 1], cells[:, 2])
 
 
 def _cells_torch(p, bits: int, lo=None, side=None):

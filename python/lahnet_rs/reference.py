@@ -38,8 +38,10 @@ def exact_mean(p32: npt.NDArray[np.float32]) -> npt.NDArray[np.float64]:
     return q.sum(axis=0).astype(np.float64) / float(len(p32)) * 2.0**-k
 
 
-def _spread3(v: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
-    x = v & np.uint64(0x1FFFFF)
+def spread3(v):
+    """Spreads the low 21 bits of ``v`` so that bit i lands on bit 3i. Only integer
+    operators, so it serves numpy uint64 and torch int64 arrays alike."""
+    x = v & 0x1FFFFF
     for shift, mask in (
         (32, 0x001F00000000FFFF),
         (16, 0x001F0000FF0000FF),
@@ -47,44 +49,42 @@ def _spread3(v: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
         (4, 0x10C30C30C30C30C3),
         (2, 0x1249249249249249),
     ):
-        x = (x | (x << np.uint64(shift))) & np.uint64(mask)
+        x = (x | (x << shift)) & mask
     return x
 
 
+def morton_xyz(x, y, z):
+    """Bit interleave, x the most significant axis of every triple."""
+    return (spread3(x) << 2) | (spread3(y) << 1) | spread3(z)
+
+
+def hilbert_xyz(x, y, z, bits: int):
+    """Hilbert index (Skilling 2004) of integer cell arrays, branch-free as in the core:
+    ``0 - bit`` is all ones where a bit is set. Serves numpy uint64 and torch int64."""
+    c = [x, y, z]
+    for k in range(bits - 1, 0, -1):  # the bit q = 2^k, from the top down to 2
+        p = (1 << k) - 1
+        for i in range(3):
+            ones = 0 - ((c[i] >> k) & 1)  # all ones where the bit is set
+            t = (c[0] ^ c[i]) & p & ~ones
+            c[0] = c[0] ^ ((p & ones) | t)
+            c[i] = c[i] ^ t
+    c[1] = c[1] ^ c[0]
+    c[2] = c[2] ^ c[1]
+    t = c[2] & 0
+    for k in range(bits - 1, 0, -1):
+        t = t ^ (((c[2] >> k) & 1) * ((1 << k) - 1))
+    return morton_xyz(c[0] ^ t, c[1] ^ t, c[2] ^ t)
+
+
 def morton(cells: npt.NDArray[np.uint64]) -> npt.NDArray[np.uint64]:
-    """Bit interleave of (n, 3) cells, x the most significant axis."""
-    return (
-        (_spread3(cells[:, 0]) << np.uint64(2))
-        | (_spread3(cells[:, 1]) << np.uint64(1))
-        | _spread3(cells[:, 2])
-    )
+    """Morton keys of (n, 3) cells."""
+    return morton_xyz(cells[:, 0], cells[:, 1], cells[:, 2])
 
 
 def hilbert(cells: npt.NDArray[np.uint64], bits: int) -> npt.NDArray[np.uint64]:
-    """Hilbert index of (n, 3) cells (Skilling 2004), vectorised over points."""
-    x = [cells[:, a].astype(np.uint64) for a in range(3)]
-    m = 1 << (bits - 1)
-    q = m
-    while q > 1:
-        p, qq = np.uint64(q - 1), np.uint64(q)
-        for i in range(3):
-            hit = (x[i] & qq) != 0
-            if i == 0:
-                x[0] = np.where(hit, x[0] ^ p, x[0])
-                continue
-            t = (x[0] ^ x[i]) & p
-            x0 = np.where(hit, x[0] ^ p, x[0] ^ t)
-            x[i] = np.where(hit, x[i], x[i] ^ t)
-            x[0] = x0
-        q >>= 1
-    x[1] = x[1] ^ x[0]
-    x[2] = x[2] ^ x[1]
-    t = np.zeros_like(x[0])
-    q = m
-    while q > 1:
-        t = t ^ np.where((x[2] & np.uint64(q)) != 0, np.uint64(q - 1), np.uint64(0))
-        q >>= 1
-    return morton(np.stack([v ^ t for v in x], axis=1))
+    """Hilbert keys of (n, 3) cells."""
+    return hilbert_xyz(cells[:, 0], cells[:, 1], cells[:, 2], bits)
 
 
 def grid_cells(
