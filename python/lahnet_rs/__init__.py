@@ -4,8 +4,9 @@ The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released
 public API is this package.
 """
 
-from . import data
+from . import data, metrics
 from ._native import LahnetError, __version__
+from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
 from .geometry import (
     DEFAULT_SCHEME,
     SCHEMES,
@@ -15,7 +16,9 @@ from .geometry import (
     voxel_downsample,
     voxelize,
 )
+from .gtlog import read_gt_info, read_gt_log
 from .io import read_points
+from .ransac import RansacResult, ransac
 from .threads import get_num_threads, num_threads, set_num_threads
 from .windows import Windows, window_rms_radius
 
@@ -23,14 +26,23 @@ __all__ = [
     "DEFAULT_SCHEME",
     "SCHEMES",
     "LahnetError",
+    "RansacResult",
     "Windows",
     "__version__",
     "data",
     "get_num_threads",
+    "knn",
     "lsh_projections",
+    "metrics",
+    "mutual_matches",
     "num_threads",
+    "overlap_ratio",
     "partition",
+    "radius_pairs",
     "random_frame",
+    "ransac",
+    "read_gt_info",
+    "read_gt_log",
     "read_points",
     "set_num_threads",
     "voxel_downsample",

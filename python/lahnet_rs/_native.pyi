@@ -25,3 +25,32 @@ def schemes() -> list[str]: ...
 def set_num_threads(n: int) -> None: ...
 def get_num_threads() -> int: ...
 def _panic_for_test() -> None: ...
+def mutual_matches(
+    feat_src: npt.NDArray[np.float32], feat_tgt: npt.NDArray[np.float32], mutual: bool
+) -> npt.NDArray[np.int64]: ...
+def knn(
+    pts: npt.NDArray[np.float32], queries: npt.NDArray[np.float32], k: int
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]: ...
+def radius_pairs(
+    src: npt.NDArray[np.float32],
+    tgt: npt.NDArray[np.float32],
+    r: float,
+    transform_arr: npt.NDArray[np.float64] | None = None,
+) -> npt.NDArray[np.int64]: ...
+def overlap_ratio(
+    src: npt.NDArray[np.float32],
+    tgt: npt.NDArray[np.float32],
+    transform_arr: npt.NDArray[np.float64],
+    r: float,
+) -> float: ...
+def ransac(
+    src: npt.NDArray[np.float32],
+    tgt: npt.NDArray[np.float32],
+    correspondences: npt.NDArray[np.int64],
+    distance: float,
+    max_iterations: int,
+    confidence: float,
+    seed: int,
+    edge_ratio: float,
+    refine_rounds: int,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool]: ...

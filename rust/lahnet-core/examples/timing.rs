@@ -12,6 +12,25 @@ fn main() {
         .unwrap_or(1_000_000);
     let only: Option<String> = std::env::args().nth(2);
     let mut rng = SplitMix64::new(0);
+    if only.as_deref() == Some("match") {
+        for size in [5000usize, 20000] {
+            let a: Vec<f32> = (0..size * 32).map(|_| rng.uniform() as f32).collect();
+            let b: Vec<f32> = (0..size * 32).map(|_| rng.uniform() as f32).collect();
+            let (fa, fb) = (
+                lahnet_core::matching::Features::new(&a, 32).unwrap(),
+                lahnet_core::matching::Features::new(&b, 32).unwrap(),
+            );
+            let t = Instant::now();
+            let m = lahnet_core::matching::matches(&fa, &fb, true).unwrap();
+            println!(
+                "mutual matches {size}x{size}x32: {:.1} ms ({} pairs)",
+                t.elapsed().as_secs_f64() * 1e3,
+                m.len()
+            );
+        }
+        return;
+    }
+    let mut rng = SplitMix64::new(0);
     let pts: Vec<[f32; 3]> = (0..n)
         .map(|_| {
             [

@@ -8,9 +8,13 @@
 //! input and seed give the same output whatever the number of threads.
 
 pub mod error;
+pub mod knn;
 pub mod lsh;
+pub mod matching;
 pub mod points;
+pub mod ransac;
 pub mod rng;
+pub mod se3;
 pub mod sfc;
 pub mod sort;
 pub mod voxel;

@@ -3,6 +3,7 @@
 
 mod convert;
 mod errors;
+mod estimation;
 mod geometry;
 mod threads;
 
@@ -40,6 +41,8 @@ fn _panic_for_test(py: Python<'_>) -> PyResult<()> {
 mod _native {
     use pyo3::prelude::*;
 
+    #[pymodule_export]
+    use super::estimation::{knn, mutual_matches, overlap_ratio, radius_pairs, ransac};
     #[pymodule_export]
     use super::geometry::{lsh_projections, partition, random_frame, schemes, voxel_downsample};
     #[pymodule_export]

@@ -1,0 +1,69 @@
+"""Correspondences: nearest neighbours in feature space, 3D neighbour search, overlap."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _native
+from ._validate import as_points, integer, positive_float
+
+
+def _features(x: Any, name: str) -> npt.NDArray[np.float32]:
+    arr = np.asarray(x)
+    if arr.dtype == object or not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
+        raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    if arr.ndim != 2 or arr.shape[1] == 0:
+        raise ValueError(f"{name} must have shape (N, D) with D >= 1, got {arr.shape}")
+    with np.errstate(over="ignore"):
+        return np.ascontiguousarray(arr, dtype=np.float32)
+
+
+def as_transform(t: Any, name: str = "transform") -> npt.NDArray[np.float64]:
+    """A (4, 4) float64 rigid transform, checked for shape and finiteness."""
+    arr = np.asarray(t, dtype=np.float64)
+    if arr.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite")
+    return np.ascontiguousarray(arr)
+
+
+def mutual_matches(feat_src: Any, feat_tgt: Any, *, mutual: bool = True) -> npt.NDArray[np.int64]:
+    """(K, 2) int64 pairs ``(i_src, j_tgt)`` of nearest neighbours in feature space.
+
+    Exact: the squared Euclidean distance summed in order in float32, ties to the lowest
+    index, i.e. equal to a brute-force loop. With ``mutual`` only pairs that are each
+    other's nearest neighbour are kept; otherwise every source row with its nearest target.
+    """
+    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    return _native.mutual_matches(a, b, bool(mutual))
+
+
+def knn(
+    points: Any, queries: Any, k: int = 1
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+    """Distances (Q, k) and indices (Q, k) of the k nearest ``points`` of every query,
+    sorted by (distance, index)."""
+    pts, qs = as_points(points), as_points(queries, "queries")
+    k = integer(k, "k", minimum=1)
+    return _native.knn(pts, qs, k)
+
+
+def radius_pairs(
+    src: Any, tgt: Any, r: float, transform: Any | None = None
+) -> npt.NDArray[np.int64]:
+    """All (i, j) with ``|T src_i - tgt_j| <= r``, sorted; T defaults to the identity."""
+    s, t = as_points(src, "src"), as_points(tgt, "tgt")
+    tr = None if transform is None else as_transform(transform)
+    return _native.radius_pairs(s, t, positive_float(r, "r"), tr)
+
+
+def overlap_ratio(src: Any, tgt: Any, transform: Any, r: float) -> float:
+    """Share of source points that, moved by ``transform``, have a target point within r."""
+    s, t = as_points(src, "src"), as_points(tgt, "tgt")
+    return _native.overlap_ratio(s, t, as_transform(transform), positive_float(r, "r"))

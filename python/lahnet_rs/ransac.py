@@ -1,0 +1,77 @@
+"""Robust transform estimation from putative correspondences."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _native
+from ._validate import as_points, integer, positive_float
+
+
+@dataclass(frozen=True)
+class RansacResult:
+    """``transform`` maps source to target (identity when ``success`` is False)."""
+
+    transform: npt.NDArray[np.float64]
+    inliers: npt.NDArray[np.bool_]
+    inlier_rmse: float
+    fitness: float
+    iterations: int
+    success: bool
+
+
+def as_correspondences(c: Any) -> npt.NDArray[np.int64]:
+    arr = np.asarray(c)
+    if arr.size == 0:
+        arr = arr.reshape(0, 2)
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise TypeError(f"correspondences must be integer indices, got dtype {arr.dtype}")
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"correspondences must have shape (K, 2), got {arr.shape}")
+    if (arr < 0).any():
+        raise ValueError("correspondence indices must be non-negative")
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def ransac(
+    src_points: Any,
+    tgt_points: Any,
+    correspondences: Any,
+    *,
+    distance: float = 0.05,
+    max_iterations: int = 50_000,
+    confidence: float = 0.999,
+    seed: int = 0,
+    edge_ratio: float = 0.9,
+    refine_rounds: int = 3,
+) -> RansacResult:
+    """RANSAC on (K, 2) correspondences ``(source, target)``.
+
+    3-point samples, Open3D's edge-length pre-check (``edge_ratio``), Kabsch fits, the
+    best hypothesis by inlier count (residual < ``distance``), adaptive termination at
+    ``confidence`` capped by ``max_iterations``, then ``refine_rounds`` least-squares
+    refits on the inliers. The same seed gives the same result on any number of threads.
+    A degenerate set (all collinear) gives ``success=False``, not an error.
+    """
+    s, t = as_points(src_points, "src_points"), as_points(tgt_points, "tgt_points")
+    corr = as_correspondences(correspondences)
+    if len(corr) < 3:
+        raise ValueError(f"RANSAC needs at least 3 correspondences, got {len(corr)}")
+    if not 0 < float(confidence) < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    out = _native.ransac(
+        s,
+        t,
+        corr,
+        positive_float(distance, "distance"),
+        integer(max_iterations, "max_iterations", minimum=1),
+        float(confidence),
+        integer(seed, "seed", minimum=0, maximum=(1 << 64) - 1),
+        positive_float(edge_ratio, "edge_ratio"),
+        integer(refine_rounds, "refine_rounds", minimum=0),
+    )
+    return RansacResult(*out)

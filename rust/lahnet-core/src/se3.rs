@@ -1,0 +1,118 @@
+//! Rigid transforms and the least-squares fit between point sets (Kabsch / Umeyama
+//! without scale, nalgebra's SVD, reflection fixed).
+
+use nalgebra::{Matrix3, Vector3};
+
+/// `y = r x + t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rigid {
+    pub r: Matrix3<f64>,
+    pub t: Vector3<f64>,
+}
+
+impl Rigid {
+    pub fn identity() -> Self {
+        Self {
+            r: Matrix3::identity(),
+            t: Vector3::zeros(),
+        }
+    }
+
+    pub fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.r * p + self.t
+    }
+
+    /// Row-major 4x4.
+    pub fn to_matrix(&self) -> [[f64; 4]; 4] {
+        let mut m = [[0.0; 4]; 4];
+        for i in 0..3 {
+            for j in 0..3 {
+                m[i][j] = self.r[(i, j)];
+            }
+            m[i][3] = self.t[i];
+        }
+        m[3][3] = 1.0;
+        m
+    }
+}
+
+/// The rotation and translation that best map `p[i]` onto `q[i]` in least squares, or
+/// `None` when the points do not fix one (fewer than three, or all collinear).
+pub fn kabsch(p: &[Vector3<f64>], q: &[Vector3<f64>]) -> Option<Rigid> {
+    if p.len() != q.len() || p.len() < 3 {
+        return None;
+    }
+    let n = p.len() as f64;
+    let cp = p.iter().sum::<Vector3<f64>>() / n;
+    let cq = q.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (a, b) in p.iter().zip(q) {
+        h += (a - cp) * (b - cq).transpose();
+    }
+    let svd = h.try_svd(true, true, 1e-12, 200)?;
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let s = svd.singular_values;
+    let (mut smin, mut imin, smax) = (f64::INFINITY, 0, s.max());
+    for i in 0..3 {
+        if s[i] < smin {
+            smin = s[i];
+            imin = i;
+        }
+    }
+    // Rank below 2 (collinear or coincident points): the rotation is not determined.
+    let middle = s.sum() - smin - smax;
+    if !(smax > 0.0) || middle <= 1e-9 * smax {
+        return None;
+    }
+    let mut v = v_t.transpose();
+    if (v * u.transpose()).determinant() < 0.0 {
+        // A reflection: flip the axis of the smallest singular value.
+        v.column_mut(imin).neg_mut();
+    }
+    let r = v * u.transpose();
+    Some(Rigid { r, t: cq - r * cp })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    #[test]
+    fn recovers_a_known_transform() {
+        let r = Rotation3::from_euler_angles(0.3, -1.1, 2.0).into_inner();
+        let t = Vector3::new(0.5, -2.0, 3.0);
+        let p: Vec<Vector3<f64>> = (0..10)
+            .map(|i| Vector3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin()))
+            .collect();
+        let q: Vec<Vector3<f64>> = p.iter().map(|x| r * x + t).collect();
+        let fit = kabsch(&p, &q).unwrap();
+        assert!((fit.r - r).norm() < 1e-9 && (fit.t - t).norm() < 1e-9);
+        assert!((fit.r.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn degenerate_sets_are_none() {
+        let line: Vec<Vector3<f64>> = (0..5)
+            .map(|i| Vector3::new(i as f64, 2.0 * i as f64, 0.0))
+            .collect();
+        assert!(kabsch(&line, &line).is_none());
+        assert!(kabsch(&line[..2], &line[..2]).is_none());
+        let same = vec![Vector3::new(1.0, 1.0, 1.0); 4];
+        assert!(kabsch(&same, &same).is_none());
+    }
+
+    #[test]
+    fn planar_points_give_a_proper_rotation() {
+        // Three points: H has rank 2, the reflection fix must pick det +1.
+        let p = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 1.0, 0.0),
+        ];
+        let r = Rotation3::from_euler_angles(0.0, 0.0, 0.7).into_inner();
+        let q: Vec<_> = p.iter().map(|x| r * x).collect();
+        let fit = kabsch(&p, &q).unwrap();
+        assert!((fit.r - r).norm() < 1e-9);
+    }
+}
