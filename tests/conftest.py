@@ -26,6 +26,15 @@ def real_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
+def bench_dir() -> Path:
+    """The official 3DMatch / 3DLoMatch gt.log, gt.info files of the 8 test scenes."""
+    path = SHARED / "data" / "real" / "benchmarks"
+    if not (path / "3DMatch").is_dir():
+        pytest.skip(f"benchmark ground-truth files not found at {path} (see real_dir)")
+    return path
+
+
+@pytest.fixture(scope="session")
 def real_cloud(real_dir: Path) -> np.ndarray:
     """cloud_bin_0 of 7-scenes-redkitchen, full resolution (258k points)."""
     return lr.read_points(real_dir / "cloud_bin_0.ply")

@@ -4,7 +4,7 @@ The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released
 public API is this package.
 """
 
-from . import data, metrics
+from . import data, gtlog, metrics
 from ._native import LahnetError, __version__
 from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
 from .geometry import (
@@ -31,6 +31,7 @@ __all__ = [
     "__version__",
     "data",
     "get_num_threads",
+    "gtlog",
     "knn",
     "lsh_projections",
     "metrics",

@@ -1,0 +1,70 @@
+"""mutual_matches against a brute-force loop (same float32 sums, ties to the lowest index)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+
+
+def brute_nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a, b = a.astype(np.float32), b.astype(np.float32)
+    acc = np.zeros((len(a), len(b)), dtype=np.float32)
+    for k in range(a.shape[1]):  # summed over k in order, as the core does
+        d = a[:, None, k] - b[None, :, k]
+        acc += d * d
+    return acc.argmin(axis=1)  # first index of the minimum
+
+
+def brute_matches(a, b, mutual):
+    fwd, bwd = brute_nn(a, b), brute_nn(b, a)
+    i = np.arange(len(a))
+    keep = bwd[fwd] == i if mutual else np.ones(len(a), bool)
+    return np.stack([i[keep], fwd[keep]], axis=1)
+
+
+@pytest.mark.parametrize("mutual", [True, False])
+@pytest.mark.parametrize(("n", "m", "dim"), [(300, 257, 32), (64, 1000, 8), (5, 3, 1)])
+def test_equals_brute_force_with_many_ties(rng, n, m, dim, mutual):
+    a = rng.integers(0, 3, size=(n, dim)).astype(np.float32)  # a coarse grid: ties everywhere
+    b = rng.integers(0, 3, size=(m, dim)).astype(np.float32)
+    got = lr.mutual_matches(a, b, mutual=mutual)
+    np.testing.assert_array_equal(got, brute_matches(a, b, mutual))
+
+
+def test_equals_brute_force_on_unit_features(rng):
+    a = rng.normal(size=(700, 32)).astype(np.float32)
+    b = rng.normal(size=(650, 32)).astype(np.float32)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b /= np.linalg.norm(b, axis=1, keepdims=True)
+    np.testing.assert_array_equal(lr.mutual_matches(a, b), brute_matches(a, b, True))
+
+
+def test_real_fragments_as_3d_features(real_dir):
+    a = lr.voxel_downsample(lr.read_points(real_dir / "cloud_bin_0.ply"), 0.1)
+    b = lr.voxel_downsample(lr.read_points(real_dir / "cloud_bin_1.ply"), 0.1)
+    np.testing.assert_array_equal(lr.mutual_matches(a, b), brute_matches(a, b, True))
+
+
+def test_same_result_on_any_thread_count(rng):
+    a = rng.normal(size=(2000, 16)).astype(np.float32)
+    b = rng.normal(size=(1500, 16)).astype(np.float32)
+    with lr.num_threads(1):
+        one = lr.mutual_matches(a, b)
+    with lr.num_threads(3):
+        three = lr.mutual_matches(a, b)
+    np.testing.assert_array_equal(one, three)
+
+
+def test_bad_and_empty_input():
+    a = np.zeros((4, 8), np.float32)
+    with pytest.raises(ValueError, match="dimensions differ"):
+        lr.mutual_matches(a, np.zeros((4, 7)))
+    with pytest.raises(ValueError, match="NaN"):
+        lr.mutual_matches(np.full((2, 8), np.nan), a)
+    with pytest.raises(ValueError, match="shape"):
+        lr.mutual_matches(np.zeros(8), a)
+    with pytest.raises(TypeError):
+        lr.mutual_matches(np.array([["x"] * 8]), a)
+    assert lr.mutual_matches(np.zeros((0, 8)), a).shape == (0, 2)
