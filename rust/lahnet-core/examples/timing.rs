@@ -12,6 +12,34 @@ fn main() {
         .unwrap_or(1_000_000);
     let only: Option<String> = std::env::args().nth(2);
     let mut rng = SplitMix64::new(0);
+    if only.as_deref() == Some("knn") {
+        let pts: Vec<[f32; 3]> = (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
+            .collect();
+        let qs: Vec<[f32; 3]> = (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
+            .collect();
+        let t = Instant::now();
+        let tree = lahnet_core::knn::Tree::new(&pts).unwrap();
+        println!(
+            "kd-tree build {n}: {:.1} ms",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        let t = Instant::now();
+        let s: u64 = qs.iter().map(|q| tree.nearest(q, 1)[0].1 as u64).sum();
+        println!(
+            "queries k=1 (1 thread): {:.1} ms ({s})",
+            t.elapsed().as_secs_f64() * 1e3
+        );
+        let t = Instant::now();
+        let (d, _) = lahnet_core::knn::knn(&pts, &qs, 1).unwrap();
+        println!(
+            "knn total: {:.1} ms ({})",
+            t.elapsed().as_secs_f64() * 1e3,
+            d[0]
+        );
+        return;
+    }
     if only.as_deref() == Some("match") {
         for size in [5000usize, 20000] {
             let a: Vec<f32> = (0..size * 32).map(|_| rng.uniform() as f32).collect();

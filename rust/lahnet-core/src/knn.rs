@@ -1,71 +1,295 @@
 //! 3D neighbour search on point clouds: k nearest, radius pairs, overlap.
 //!
-//! Built on kiddo's `ImmutableKdTree`, which stays balanced on the many equal coordinates
-//! of voxelised clouds (the mutable tree panics there, kiddo#475). Results are sorted by
-//! `(distance, index)`, so ties are reported the same way on every run and thread count.
+//! A kd-tree written for 3D clouds: median splits on the widest axis (so equal
+//! coordinates, which voxelised clouds are full of, never unbalance it), points reordered
+//! leaf by leaf for locality, and every node carrying the tight bounding box of its points:
+//! searches visit the nearer box first and prune by the exact query-to-box distance, which
+//! keeps queries far from the cloud (another scan's points) cheap. Ties go to the lowest
+//! index and results are sorted by `(distance, index)`, so answers do not depend on the
+//! traversal or on the thread count.
 
 use crate::error::{invalid, Result};
-use crate::points::{check_finite, check_len, Point};
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use crate::points::{bounds, check_finite, check_len, Point};
 use rayon::prelude::*;
-use std::num::NonZero;
 
 /// A rigid transform, row-major 4x4 in `f64` (`y = R x + t`).
 pub type Transform = [[f64; 4]; 4];
 
+/// Points per leaf.
+const LEAF: usize = 12;
+/// Below this many points a subtree is built on the current thread.
+const PARALLEL_BUILD: usize = 1 << 15;
+
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    /// Points `start..end` of the reordered arrays.
+    Leaf {
+        start: u32,
+        end: u32,
+    },
+    Split {
+        left: u32,
+        right: u32,
+    },
+}
+
+/// A node and the tight bounding box of its points.
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    lo: Point,
+    hi: Point,
+    kind: Kind,
+}
+
+impl Node {
+    /// Squared distance from `q` to the box (0 inside).
+    #[inline(always)]
+    fn dist2(&self, q: &Point) -> f32 {
+        let mut d = 0.0;
+        for ((&lo, &hi), &x) in self.lo.iter().zip(&self.hi).zip(q) {
+            let e = (lo - x).max(0.0).max(x - hi);
+            d += e * e;
+        }
+        d
+    }
+}
+
 /// A kd-tree over a cloud.
 pub struct Tree {
-    tree: ImmutableKdTree<f32, 3>,
-    len: usize,
+    nodes: Vec<Node>,
+    points: Vec<Point>,
+    index: Vec<u32>,
+}
+
+/// The `k` best `(squared distance, index)` found so far, sorted.
+struct Best {
+    k: usize,
+    items: Vec<(f32, u32)>,
+}
+
+impl Best {
+    fn new(k: usize) -> Self {
+        Self {
+            k,
+            items: Vec::with_capacity(k + 1),
+        }
+    }
+
+    /// Squared distance a candidate must not exceed to matter.
+    #[inline]
+    fn bound(&self) -> f32 {
+        if self.items.len() < self.k {
+            f32::INFINITY
+        } else {
+            self.items[self.k - 1].0
+        }
+    }
+
+    #[inline]
+    fn offer(&mut self, d: f32, i: u32) {
+        if self.items.len() == self.k {
+            let last = self.items[self.k - 1];
+            if (d, i) >= last {
+                return;
+            }
+            self.items.pop();
+        }
+        let at = self.items.partition_point(|&(e, j)| (e, j) < (d, i));
+        self.items.insert(at, (d, i));
+    }
+}
+
+#[inline]
+fn dist2(a: &Point, b: &Point) -> f32 {
+    let (x, y, z) = (a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+    x * x + y * y + z * z
 }
 
 impl Tree {
     pub fn new(points: &[Point]) -> Result<Self> {
         check_len(points)?;
         check_finite(points)?;
+        // Points travel with their indices, so the build reads memory in order.
+        let mut items: Vec<(Point, u32)> = points
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| (*p, i as u32))
+            .collect();
+        let mut nodes = Vec::new();
+        if !items.is_empty() {
+            build(&mut items, 0, bounds(points), &mut nodes);
+        }
+        let (points, index) = items.into_iter().unzip();
         Ok(Self {
-            tree: ImmutableKdTree::new_from_slice(points),
-            len: points.len(),
+            nodes,
+            points,
+            index,
         })
     }
 
     pub fn len(&self) -> usize {
-        self.len
+        self.points.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.points.is_empty()
+    }
+
+    /// The nearest point of `q` as `(squared distance, index)` (the tree must not be empty).
+    pub fn nearest_one(&self, q: &Point) -> (f32, u32) {
+        let mut best = Best::new(1);
+        self.search(0, q, &mut best);
+        best.items[0]
     }
 
     /// The `k` nearest points of `q` as `(squared distance, index)`, sorted.
     pub fn nearest(&self, q: &Point, k: usize) -> Vec<(f32, u32)> {
-        let Some(k) = NonZero::new(k.min(self.len)) else {
+        let k = k.min(self.len());
+        if k == 0 {
             return vec![];
-        };
-        let mut out: Vec<(f32, u32)> = self
-            .tree
-            .nearest_n::<SquaredEuclidean>(q, k)
-            .into_iter()
-            .map(|nn| (nn.distance, nn.item as u32))
-            .collect();
-        out.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        out
+        }
+        let mut best = Best::new(k);
+        self.search(0, q, &mut best);
+        best.items
+    }
+
+    fn search(&self, node: usize, q: &Point, best: &mut Best) {
+        match self.nodes[node].kind {
+            Kind::Leaf { start, end } => {
+                for k in start as usize..end as usize {
+                    let d = dist2(&self.points[k], q);
+                    if d <= best.bound() {
+                        best.offer(d, self.index[k]);
+                    }
+                }
+            }
+            Kind::Split { left, right } => {
+                // The nearer box first, then the other if it can still hold something closer.
+                let (l, r) = (&self.nodes[left as usize], &self.nodes[right as usize]);
+                let (dl, dr) = (l.dist2(q), r.dist2(q));
+                let ((near, dn), (far, df)) = if dl <= dr {
+                    ((left, dl), (right, dr))
+                } else {
+                    ((right, dr), (left, dl))
+                };
+                if dn <= best.bound() {
+                    self.search(near as usize, q, best);
+                }
+                if df <= best.bound() {
+                    self.search(far as usize, q, best);
+                }
+            }
+        }
     }
 
     /// Every point within `r` of `q` (inclusive), as indices sorted ascending.
     pub fn within(&self, q: &Point, r: f32) -> Vec<u32> {
-        if self.len == 0 {
-            return vec![];
+        let mut out = Vec::new();
+        if !self.is_empty() {
+            self.collect_within(0, q, r * r, &mut out);
         }
-        let mut out: Vec<u32> = self
-            .tree
-            .within_unsorted::<SquaredEuclidean>(q, r * r)
-            .into_iter()
-            .map(|nn| nn.item as u32)
-            .collect();
         out.sort_unstable();
         out
     }
+
+    fn collect_within(&self, node: usize, q: &Point, r2: f32, out: &mut Vec<u32>) {
+        let n = &self.nodes[node];
+        if n.dist2(q) > r2 {
+            return;
+        }
+        match n.kind {
+            Kind::Leaf { start, end } => {
+                for k in start as usize..end as usize {
+                    if dist2(&self.points[k], q) <= r2 {
+                        out.push(self.index[k]);
+                    }
+                }
+            }
+            Kind::Split { left, right } => {
+                self.collect_within(left as usize, q, r2, out);
+                self.collect_within(right as usize, q, r2, out);
+            }
+        }
+    }
+}
+
+/// Builds the subtree of `items` (starting at `base` in the final order) inside the cell
+/// `cell` and returns its node index. The split axis is the cell's widest; node boxes are
+/// tight, computed at the leaves and merged upwards (one pass over the points in all).
+/// Subtrees are built into their own node lists and appended, so the layout (and every
+/// answer) is the same whether the halves were built in parallel or not.
+fn build(
+    items: &mut [(Point, u32)],
+    base: usize,
+    cell: (Point, Point),
+    nodes: &mut Vec<Node>,
+) -> u32 {
+    let here = nodes.len() as u32;
+    if items.len() <= LEAF {
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        for (p, _) in items.iter() {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let kind = Kind::Leaf {
+            start: base as u32,
+            end: (base + items.len()) as u32,
+        };
+        nodes.push(Node { lo, hi, kind });
+        return here;
+    }
+    let (clo, chi) = cell;
+    let axis = (0..3)
+        .max_by(|&a, &b| (chi[a] - clo[a]).total_cmp(&(chi[b] - clo[b])))
+        .unwrap_or(0);
+    let mid = items.len() / 2;
+    items.select_nth_unstable_by(mid, |x, y| x.0[axis].total_cmp(&y.0[axis]));
+    let value = items[mid].0[axis];
+    let (mut left_cell, mut right_cell) = (cell, cell);
+    left_cell.1[axis] = value;
+    right_cell.0[axis] = value;
+    nodes.push(Node {
+        lo: clo,
+        hi: chi,
+        kind: Kind::Split { left: 0, right: 0 },
+    });
+    let (left_half, right_half) = items.split_at_mut(mid);
+    let (mut left_nodes, mut right_nodes) = (Vec::new(), Vec::new());
+    if left_half.len() >= PARALLEL_BUILD {
+        rayon::join(
+            || build(left_half, base, left_cell, &mut left_nodes),
+            || build(right_half, base + mid, right_cell, &mut right_nodes),
+        );
+    } else {
+        build(left_half, base, left_cell, &mut left_nodes);
+        build(right_half, base + mid, right_cell, &mut right_nodes);
+    }
+    let (l, r) = (left_nodes[0], right_nodes[0]);
+    let left = nodes.len() as u32;
+    append_shifted(nodes, left_nodes, left);
+    let right = nodes.len() as u32;
+    append_shifted(nodes, right_nodes, right);
+    nodes[here as usize] = Node {
+        lo: std::array::from_fn(|a| l.lo[a].min(r.lo[a])),
+        hi: std::array::from_fn(|a| l.hi[a].max(r.hi[a])),
+        kind: Kind::Split { left, right },
+    };
+    here
+}
+
+/// Appends a subtree built with local node indices, rebasing its child links.
+fn append_shifted(nodes: &mut Vec<Node>, sub: Vec<Node>, shift: u32) {
+    nodes.extend(sub.into_iter().map(|mut n| {
+        if let Kind::Split { left, right } = n.kind {
+            n.kind = Kind::Split {
+                left: left + shift,
+                right: right + shift,
+            };
+        }
+        n
+    }));
 }
 
 /// `transform` applied to a point, in `f64`, rounded to `f32`.
@@ -106,12 +330,22 @@ pub fn knn(points: &[Point], queries: &[Point], k: usize) -> Result<(Vec<f32>, V
     }
     check_finite(queries)?;
     let tree = Tree::new(points)?;
-    let rows: Vec<Vec<(f32, u32)>> = queries.par_iter().map(|q| tree.nearest(q, k)).collect();
-    Ok(rows
-        .into_iter()
-        .flatten()
-        .map(|(d, i)| (d.sqrt(), i))
-        .unzip())
+    let mut dist = vec![0f32; queries.len() * k];
+    let mut index = vec![0u32; queries.len() * k];
+    dist.par_chunks_mut(k)
+        .zip(index.par_chunks_mut(k))
+        .zip(queries.par_iter())
+        .for_each(|((d, i), q)| {
+            if k == 1 {
+                let (d2, j) = tree.nearest_one(q);
+                (d[0], i[0]) = (d2.sqrt(), j);
+            } else {
+                for (slot, (d2, j)) in d.iter_mut().zip(i.iter_mut()).zip(tree.nearest(q, k)) {
+                    (*slot.0, *slot.1) = (d2.sqrt(), j);
+                }
+            }
+        });
+    Ok((dist, index))
 }
 
 /// All pairs `(i, j)` with `|T src_i - tgt_j| <= r`, sorted; `transform` defaults to identity.
@@ -200,6 +434,20 @@ mod tests {
                 assert!((dist[qi * 5 + k] - all[k].sqrt()).abs() < 1e-5);
             }
         }
+    }
+
+    #[test]
+    fn identical_points_tie_to_the_lowest_index() {
+        let pts = vec![[1.0f32, 2.0, 3.0]; 1000];
+        let tree = Tree::new(&pts).unwrap();
+        assert_eq!(tree.nearest_one(&[0.0, 0.0, 0.0]).1, 0);
+        let near: Vec<u32> = tree
+            .nearest(&[1.0, 2.0, 3.0], 5)
+            .iter()
+            .map(|x| x.1)
+            .collect();
+        assert_eq!(near, vec![0, 1, 2, 3, 4]);
+        assert_eq!(tree.within(&[1.0, 2.0, 3.5], 0.6).len(), 1000);
     }
 
     #[test]

@@ -27,7 +27,7 @@ impl<'a> Features<'a> {
         if dim == 0 {
             return invalid("features must have at least one dimension");
         }
-        if data.len() % dim != 0 {
+        if !data.len().is_multiple_of(dim) {
             return invalid(format!(
                 "feature buffer of {} values is not a multiple of dim {dim}",
                 data.len()

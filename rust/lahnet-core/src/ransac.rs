@@ -330,12 +330,11 @@ mod tests {
         };
         let res = ransac(&src, &tgt, &corr, &prm).unwrap();
         assert!(res.success);
-        let m = res.transform;
-        for i in 0..3 {
-            for j in 0..3 {
-                assert!((m[i][j] - truth.r[(i, j)]).abs() < 1e-3);
+        let expect = truth.to_matrix();
+        for (row, want) in res.transform.iter().zip(&expect) {
+            for (v, w) in row.iter().zip(want) {
+                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
             }
-            assert!((m[i][3] - truth.t[i]).abs() < 1e-3);
         }
         assert!((res.fitness - 0.1).abs() < 0.03, "{}", res.fitness);
         let one = rayon::ThreadPoolBuilder::new()

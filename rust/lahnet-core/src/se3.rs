@@ -24,15 +24,14 @@ impl Rigid {
 
     /// Row-major 4x4.
     pub fn to_matrix(&self) -> [[f64; 4]; 4] {
-        let mut m = [[0.0; 4]; 4];
-        for i in 0..3 {
-            for j in 0..3 {
-                m[i][j] = self.r[(i, j)];
-            }
-            m[i][3] = self.t[i];
-        }
-        m[3][3] = 1.0;
-        m
+        std::array::from_fn(|i| {
+            std::array::from_fn(|j| match (i, j) {
+                (3, 3) => 1.0,
+                (3, _) => 0.0,
+                (_, 3) => self.t[i],
+                _ => self.r[(i, j)],
+            })
+        })
     }
 }
 
@@ -61,7 +60,7 @@ pub fn kabsch(p: &[Vector3<f64>], q: &[Vector3<f64>]) -> Option<Rigid> {
     }
     // Rank below 2 (collinear or coincident points): the rotation is not determined.
     let middle = s.sum() - smin - smax;
-    if !(smax > 0.0) || middle <= 1e-9 * smax {
+    if smax <= 0.0 || smax.is_nan() || middle <= 1e-9 * smax {
         return None;
     }
     let mut v = v_t.transpose();

@@ -70,6 +70,8 @@ pub fn mutual_matches<'py>(
     pairs_out(py, out)
 }
 
+type KnnOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<i64>>);
+
 /// k nearest points of every query: `(distances (Q, k) f32, indices (Q, k) i64)`.
 #[pyfunction]
 pub fn knn<'py>(
@@ -77,7 +79,7 @@ pub fn knn<'py>(
     pts: PyReadonlyArray2<'py, f32>,
     queries: PyReadonlyArray2<'py, f32>,
     k: usize,
-) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<i64>>)> {
+) -> PyResult<KnnOut<'py>> {
     let (p, q) = (points(&pts)?, points(&queries)?);
     let (d, i) = run(py, move || search::knn(&p, &q, k))?;
     Ok((
