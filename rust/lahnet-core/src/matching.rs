@@ -227,8 +227,9 @@ fn index_or_zero(j: u32) -> u32 {
     }
 }
 
-/// Exact nearest neighbours in both directions.
-pub fn nearest_both(src: &Features, tgt: &Features) -> Result<NearestBoth> {
+/// Exact nearest neighbours in both directions, by the direct sum on every pair (the
+/// reference the fast path is tested against, and its fallback).
+pub fn nearest_both_direct(src: &Features, tgt: &Features) -> Result<NearestBoth> {
     if src.dim != tgt.dim {
         return invalid(format!(
             "feature dimensions differ: {} vs {}",
@@ -272,6 +273,351 @@ pub fn nearest_both(src: &Features, tgt: &Features) -> Result<NearestBoth> {
         tgt_to_src,
         tgt_dist,
     })
+}
+
+// ---------------------------------------------------------------------------------------
+// The fast path: a dot-product filter, then the exact distance on the few candidates.
+//
+// `approx(i, j) = |a_i|^2 + |b_j|^2 - 2 a_i . b_j` costs one fused multiply-add per
+// dimension (the direct sum costs three operations) but rounds differently. Its error
+// against the exact sum is at most `EPS = (8 D + 32) u (max |a|^2 + max |b|^2)` (a
+// generous bound on both roundings, u = 2^-24), so the exact nearest neighbour of a row,
+// and every exact tie, lies among the targets within `2 EPS` of the row's approximate
+// minimum; the same for columns. Candidates are kept while scanning (a running minimum
+// only falls, so nothing within the final window is missed) and re-scored exactly.
+// ---------------------------------------------------------------------------------------
+
+/// Lane groups per block of the filter: independent accumulator chains hide FMA latency.
+const FILTER_GROUPS: usize = 8;
+/// Targets per block.
+const BLOCK: usize = LANES * FILTER_GROUPS;
+
+struct Filter {
+    /// Targets in blocks of `BLOCK`, each stored dimension-major (`[block][k][target]`),
+    /// padded to whole blocks with zeros.
+    groups: Vec<f32>,
+    /// `|b_j|^2`, padded with +inf so padding lanes never pass a threshold.
+    norms: Vec<f32>,
+    dim: usize,
+    eps2: f32,
+}
+
+fn sq_norm(x: &[f32]) -> f32 {
+    x.iter().fold(0.0, |s, v| s + v * v)
+}
+
+/// The exact distance of the brute-force loop.
+#[inline]
+fn exact(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).fold(0.0, |s, (x, y)| {
+        let d = x - y;
+        s + d * d
+    })
+}
+
+impl Filter {
+    /// `None` when a squared norm overflows (the filter bound would be meaningless).
+    fn new(src: &Features, tgt: &Features) -> Option<Self> {
+        let (dim, m) = (tgt.dim, tgt.len());
+        let na = (0..src.len())
+            .map(|i| sq_norm(src.row(i)))
+            .fold(0.0f32, f32::max);
+        let nb_all: Vec<f32> = (0..m).map(|j| sq_norm(tgt.row(j))).collect();
+        let nb = nb_all.iter().copied().fold(0.0f32, f32::max);
+        let eps = (8 * dim + 32) as f32 * (f32::EPSILON / 2.0) * (na + nb);
+        if !eps.is_finite() {
+            return None;
+        }
+        let padded = m.div_ceil(BLOCK) * BLOCK;
+        let mut groups = vec![0.0f32; padded * dim];
+        for j in 0..m {
+            let (blk, t) = (j / BLOCK, j % BLOCK);
+            for (k, &v) in tgt.row(j).iter().enumerate() {
+                groups[(blk * dim + k) * BLOCK + t] = v;
+            }
+        }
+        let mut norms = vec![f32::INFINITY; padded];
+        norms[..m].copy_from_slice(&nb_all);
+        Some(Self {
+            groups,
+            norms,
+            dim,
+            eps2: 2.0 * eps,
+        })
+    }
+
+    fn blocks(&self) -> usize {
+        self.norms.len() / BLOCK
+    }
+}
+
+/// Per-task column state: running approximate minima and the candidates seen.
+struct ColumnCandidates {
+    min: Vec<f32>,
+    /// `(column, row, approximate distance)`.
+    seen: Vec<(u32, u32, f32)>,
+}
+
+impl ColumnCandidates {
+    /// Starts from `bound`, upper bounds of every column's approximate minimum: a task
+    /// starting from +inf would record every column for its first rows.
+    fn new(bound: &[f32]) -> Self {
+        Self {
+            min: bound.to_vec(),
+            seen: Vec::new(),
+        }
+    }
+
+    fn merge(mut self, other: Self) -> Self {
+        for (a, b) in self.min.iter_mut().zip(&other.min) {
+            *a = a.min(*b);
+        }
+        self.seen.extend(other.seen);
+        self
+    }
+}
+
+/// Dot products of two rows with a block of targets (`[k][target]`), each summed over
+/// `k` in order; every target vector loaded serves both rows, and fixed-size chunks keep
+/// the loop free of bounds checks.
+#[inline(always)]
+fn dot_block2<const FMA: bool>(
+    a0: &[f32],
+    a1: &[f32],
+    block: &[f32],
+) -> [[[f32; LANES]; FILTER_GROUPS]; 2] {
+    let mut acc = [[[0.0f32; LANES]; FILTER_GROUPS]; 2];
+    for half in 0..2 {
+        let groups = half * FILTER_GROUPS / 2..(half + 1) * FILTER_GROUPS / 2;
+        for ((&x0, &x1), bk) in a0.iter().zip(a1).zip(block.chunks_exact(BLOCK)) {
+            for q in groups.clone() {
+                for l in 0..LANES {
+                    let b = bk[q * LANES + l];
+                    if FMA {
+                        acc[0][q][l] = x0.mul_add(b, acc[0][q][l]);
+                        acc[1][q][l] = x1.mul_add(b, acc[1][q][l]);
+                    } else {
+                        acc[0][q][l] += x0 * b;
+                        acc[1][q][l] += x1 * b;
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// Bytes of target features kept hot while a slab of rows passes over them (about L1).
+const TILE_BYTES: usize = 32 * 1024;
+
+/// The filter over a slab of rows. Targets are visited in tiles small enough for L1, and
+/// every pair of rows of the slab passes over a tile before the next one is loaded: the
+/// dot products are then bound by FMA throughput, not by streaming targets from L2.
+#[inline(always)]
+fn filter_rows<const FMA: bool>(
+    src: &Features,
+    f: &Filter,
+    rows: Range<usize>,
+    cols: &mut ColumnCandidates,
+    out: &mut [Vec<(f32, u32)>],
+) {
+    let dim = f.dim;
+    let tile = (TILE_BYTES / (BLOCK * dim * 4)).max(1);
+    let norms: Vec<f32> = rows.clone().map(|i| sq_norm(src.row(i))).collect();
+    let mut row_min = vec![f32::INFINITY; out.len()];
+    for t0 in (0..f.blocks()).step_by(tile) {
+        let row_ids: Vec<usize> = rows.clone().collect();
+        for pair in (0..row_ids.len()).step_by(2) {
+            let r1 = (pair + 1).min(row_ids.len() - 1); // an odd slab repeats its last row
+            for blk in t0..(t0 + tile).min(f.blocks()) {
+                let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
+                let accs = dot_block2::<FMA>(src.row(row_ids[pair]), src.row(row_ids[r1]), block);
+                let both = [(pair, &accs[0]), (r1, &accs[1])];
+                for &(r, acc) in &both[..if r1 == pair { 1 } else { 2 }] {
+                    let (i, na) = (row_ids[r], norms[r]);
+                    for (q, acc_q) in acc.iter().enumerate() {
+                        let j0 = (blk * FILTER_GROUPS + q) * LANES;
+                        let nb = &f.norms[j0..j0 + LANES];
+                        let cm = &cols.min[j0..j0 + LANES];
+                        let d: [f32; LANES] = std::array::from_fn(|l| na + nb[l] - 2.0 * acc_q[l]);
+                        // A branch-free test of all lanes first: almost every group fails it.
+                        let row_thr = row_min[r] + f.eps2;
+                        let mut hit = false;
+                        for l in 0..LANES {
+                            hit |= (d[l] <= row_thr) | (d[l] <= cm[l] + f.eps2);
+                        }
+                        if !hit {
+                            continue;
+                        }
+                        for (l, &dl) in d.iter().enumerate() {
+                            let j = j0 + l;
+                            if dl <= row_min[r] + f.eps2 {
+                                out[r].push((dl, j as u32));
+                                row_min[r] = row_min[r].min(dl);
+                            }
+                            if dl <= cols.min[j] + f.eps2 {
+                                cols.seen.push((j as u32, i as u32, dl));
+                                cols.min[j] = cols.min[j].min(dl);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for (cands, &m) in out.iter_mut().zip(&row_min) {
+        cands.retain(|c| c.0 <= m + f.eps2);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn filter_rows_fma(
+    src: &Features,
+    f: &Filter,
+    rows: Range<usize>,
+    cols: &mut ColumnCandidates,
+    out: &mut [Vec<(f32, u32)>],
+) {
+    filter_rows::<true>(src, f, rows, cols, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn filter_rows_avx512(
+    src: &Features,
+    f: &Filter,
+    rows: Range<usize>,
+    cols: &mut ColumnCandidates,
+    out: &mut [Vec<(f32, u32)>],
+) {
+    filter_rows::<true>(src, f, rows, cols, out)
+}
+
+fn run_filter(
+    src: &Features,
+    f: &Filter,
+    rows: Range<usize>,
+    cols: &mut ColumnCandidates,
+    out: &mut [Vec<(f32, u32)>],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU supports AVX-512F and FMA, checked just above.
+        return unsafe { filter_rows_avx512(src, f, rows, cols, out) };
+    }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports AVX2 and FMA, checked just above. Only the filter uses
+        // fused operations; the error bound covers both paths and the final distances are
+        // the exact sums either way.
+        return unsafe { filter_rows_fma(src, f, rows, cols, out) };
+    }
+    filter_rows::<false>(src, f, rows, cols, out)
+}
+
+/// Per column, the approximate distance to the nearest of a few sample rows (the same
+/// formula as the filter, so within its error bound of a real distance): a valid starting
+/// minimum, since a running minimum that only falls stays above the final one minus the
+/// bound, and candidates within the window are still all kept.
+fn column_bounds(src: &Features, tgt: &Features, f: &Filter) -> Vec<f32> {
+    let n = src.len();
+    let samples: Vec<usize> = (0..8.min(n)).map(|s| s * n / 8.min(n)).collect();
+    let mut bound = vec![f32::INFINITY; f.norms.len()];
+    bound
+        .par_iter_mut()
+        .enumerate()
+        .take(tgt.len())
+        .for_each(|(j, b)| {
+            let bj = tgt.row(j);
+            for &i in &samples {
+                let a = src.row(i);
+                let dot = a.iter().zip(bj).fold(0.0f32, |s, (x, y)| s + x * y);
+                *b = b.min(sq_norm(a) + f.norms[j] - 2.0 * dot);
+            }
+        });
+    bound
+}
+
+/// The exact nearest of `candidates` for row `a` of `side`, lowest index on ties.
+fn best_exact(a: &[f32], side: &Features, candidates: impl Iterator<Item = u32>) -> (f32, u32) {
+    candidates.fold((f32::INFINITY, u32::MAX), |best, j| {
+        let d = exact(a, side.row(j as usize));
+        if better((d, j), best) {
+            (d, j)
+        } else {
+            best
+        }
+    })
+}
+
+/// Exact nearest neighbours in both directions through the filter; `None` when the
+/// features are too large for its error bound.
+fn nearest_both_filtered(src: &Features, tgt: &Features) -> Option<NearestBoth> {
+    let f = Filter::new(src, tgt)?;
+    let (n, m) = (src.len(), tgt.len());
+    let mut row_cands: Vec<Vec<(f32, u32)>> = vec![Vec::new(); n];
+    let bound = column_bounds(src, tgt, &f);
+    let cols = row_cands
+        .par_chunks_mut(SLAB)
+        .enumerate()
+        .fold(
+            || ColumnCandidates::new(&bound),
+            |mut cols, (s, out)| {
+                let start = s * SLAB;
+                run_filter(src, &f, start..start + out.len(), &mut cols, out);
+                cols
+            },
+        )
+        .reduce(|| ColumnCandidates::new(&bound), ColumnCandidates::merge);
+    let rows: Vec<(f32, u32)> = row_cands
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| best_exact(src.row(i), tgt, c.iter().map(|&(_, j)| j)))
+        .collect();
+    let mut seen: Vec<(u32, u32)> = cols
+        .seen
+        .into_par_iter()
+        .filter(|&(j, _, d)| d <= cols.min[j as usize] + f.eps2)
+        .map(|(j, i, _)| (j, i))
+        .collect();
+    seen.par_sort_unstable();
+    let starts: Vec<usize> = (0..=m)
+        .map(|j| seen.partition_point(|&(c, _)| (c as usize) < j))
+        .collect();
+    let col_best: Vec<(f32, u32)> = (0..m)
+        .into_par_iter()
+        .map(|j| {
+            best_exact(
+                tgt.row(j),
+                src,
+                seen[starts[j]..starts[j + 1]].iter().map(|&(_, i)| i),
+            )
+        })
+        .collect();
+    let (src_dist, src_to_tgt) = rows.into_iter().map(|(d, j)| (d, index_or_zero(j))).unzip();
+    let (tgt_dist, tgt_to_src) = col_best
+        .into_iter()
+        .map(|(d, i)| (d, index_or_zero(i)))
+        .unzip();
+    Some(NearestBoth {
+        src_to_tgt,
+        src_dist,
+        tgt_to_src,
+        tgt_dist,
+    })
+}
+
+/// Exact nearest neighbours in both directions.
+pub fn nearest_both(src: &Features, tgt: &Features) -> Result<NearestBoth> {
+    if src.dim != tgt.dim || src.is_empty() || tgt.is_empty() {
+        return nearest_both_direct(src, tgt);
+    }
+    match nearest_both_filtered(src, tgt) {
+        Some(nn) => Ok(nn),
+        None => nearest_both_direct(src, tgt),
+    }
 }
 
 /// `(source, target)` pairs: every source row with its nearest target, or with
@@ -324,11 +670,54 @@ mod tests {
                 Features::new(&b, dim).unwrap(),
             );
             let nn = nearest_both(&fa, &fb).unwrap();
+            assert_eq!(nn, nearest_both_direct(&fa, &fb).unwrap());
             assert_eq!(nn.src_to_tgt, brute(&a, &b, dim));
             assert_eq!(nn.tgt_to_src, brute(&b, &a, dim));
             let mutual = matches(&fa, &fb, true).unwrap();
             assert!(mutual.iter().all(|&[i, j]| nn.tgt_to_src[j as usize] == i));
         }
+    }
+
+    #[test]
+    fn filter_path_equals_direct_on_large_inputs() {
+        // Many slabs (an odd last one), several tiles and blocks, ties and unit vectors.
+        let mut rng = SplitMix64::new(6);
+        for &(n, m, dim, grid) in &[
+            (1001, 3000, 32, true),
+            (777, 2100, 5, false),
+            (257, 64, 32, false),
+        ] {
+            let mut draw = |len: usize| -> Vec<f32> {
+                (0..len)
+                    .map(|_| {
+                        if grid {
+                            (rng.next_u64() % 3) as f32
+                        } else {
+                            rng.uniform() as f32 - 0.5
+                        }
+                    })
+                    .collect()
+            };
+            let (a, b) = (draw(n * dim), draw(m * dim));
+            let (fa, fb) = (
+                Features::new(&a, dim).unwrap(),
+                Features::new(&b, dim).unwrap(),
+            );
+            let fast = nearest_both_filtered(&fa, &fb).expect("finite norms");
+            assert_eq!(
+                fast,
+                nearest_both_direct(&fa, &fb).unwrap(),
+                "{n} x {m} x {dim}"
+            );
+        }
+    }
+
+    #[test]
+    fn huge_values_fall_back_to_the_direct_sum() {
+        let a = [1e30f32, 0.0, 0.0, 1e30];
+        let fa = Features::new(&a, 2).unwrap();
+        assert!(nearest_both_filtered(&fa, &fa).is_none());
+        assert_eq!(nearest_both(&fa, &fa).unwrap().src_to_tgt, vec![0, 1]);
     }
 
     #[test]
