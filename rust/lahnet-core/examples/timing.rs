@@ -42,8 +42,15 @@ fn main() {
     }
     if only.as_deref() == Some("match") {
         for size in [5000usize, 20000] {
-            let a: Vec<f32> = (0..size * 32).map(|_| rng.uniform() as f32).collect();
-            let b: Vec<f32> = (0..size * 32).map(|_| rng.uniform() as f32).collect();
+            let mut unit = |len: usize| -> Vec<f32> {
+                let mut v: Vec<f32> = rng.normals(len).into_iter().map(|x| x as f32).collect();
+                for row in v.chunks_mut(32) {
+                    let n = row.iter().map(|x| x * x).sum::<f32>().sqrt();
+                    row.iter_mut().for_each(|x| *x /= n);
+                }
+                v
+            };
+            let (a, b) = (unit(size * 32), unit(size * 32));
             let (fa, fb) = (
                 lahnet_core::matching::Features::new(&a, 32).unwrap(),
                 lahnet_core::matching::Features::new(&b, 32).unwrap(),

@@ -9,6 +9,7 @@
 use crate::error::{invalid, Result};
 use rayon::prelude::*;
 use std::ops::Range;
+use std::sync::atomic::{AtomicI32, Ordering::Relaxed};
 
 /// Targets per lane group (the AVX2 width in f32).
 const LANES: usize = 8;
@@ -296,7 +297,8 @@ struct Filter {
     /// Targets in blocks of `BLOCK`, each stored dimension-major (`[block][k][target]`),
     /// padded to whole blocks with zeros.
     groups: Vec<f32>,
-    /// `|b_j|^2`, padded with +inf so padding lanes never pass a threshold.
+    /// `|b_j|^2`, padded with NaN: every comparison with a padding lane is false, so it
+    /// never passes a threshold (+inf would pass against an +inf threshold).
     norms: Vec<f32>,
     dim: usize,
     eps2: f32,
@@ -336,7 +338,7 @@ impl Filter {
                 groups[(blk * dim + k) * BLOCK + t] = v;
             }
         }
-        let mut norms = vec![f32::INFINITY; padded];
+        let mut norms = vec![f32::NAN; padded];
         norms[..m].copy_from_slice(&nb_all);
         Some(Self {
             groups,
@@ -351,31 +353,41 @@ impl Filter {
     }
 }
 
-/// Per-task column state: running approximate minima and the candidates seen.
-struct ColumnCandidates {
-    min: Vec<f32>,
-    /// `(column, row, approximate distance)`.
-    seen: Vec<(u32, u32, f32)>,
+/// Running approximate column minima, shared by all tasks so that each column's minimum
+/// falls as fast as anywhere (a task starting from its own bound would record a column
+/// again for every task). Stored as integers that order like IEEE total order.
+struct SharedMin(Vec<AtomicI32>);
+
+#[inline(always)]
+fn order_key(x: f32) -> i32 {
+    let b = x.to_bits() as i32;
+    b ^ ((((b >> 31) as u32) >> 1) as i32)
 }
 
-impl ColumnCandidates {
-    /// Starts from `bound`, upper bounds of every column's approximate minimum: a task
-    /// starting from +inf would record every column for its first rows.
+impl SharedMin {
     fn new(bound: &[f32]) -> Self {
-        Self {
-            min: bound.to_vec(),
-            seen: Vec::new(),
-        }
+        Self(
+            bound
+                .iter()
+                .map(|&b| AtomicI32::new(order_key(b)))
+                .collect(),
+        )
     }
 
-    fn merge(mut self, other: Self) -> Self {
-        for (a, b) in self.min.iter_mut().zip(&other.min) {
-            *a = a.min(*b);
-        }
-        self.seen.extend(other.seen);
-        self
+    #[inline(always)]
+    fn get(&self, j: usize) -> f32 {
+        let k = self.0[j].load(Relaxed);
+        f32::from_bits((k ^ ((((k >> 31) as u32) >> 1) as i32)) as u32) // the key is an involution
+    }
+
+    #[inline(always)]
+    fn lower(&self, j: usize, d: f32) {
+        self.0[j].fetch_min(order_key(d), Relaxed);
     }
 }
+
+/// `(column, row, approximate distance)` of the column candidates a task recorded.
+type Seen = Vec<(u32, u32, f32)>;
 
 /// Dot products of two rows with a block of targets (`[k][target]`), each summed over
 /// `k` in order; every target vector loaded serves both rows, and fixed-size chunks keep
@@ -418,7 +430,8 @@ fn filter_rows<const FMA: bool>(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
-    cols: &mut ColumnCandidates,
+    mins: &SharedMin,
+    seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
     let dim = f.dim;
@@ -438,7 +451,7 @@ fn filter_rows<const FMA: bool>(
                     for (q, acc_q) in acc.iter().enumerate() {
                         let j0 = (blk * FILTER_GROUPS + q) * LANES;
                         let nb = &f.norms[j0..j0 + LANES];
-                        let cm = &cols.min[j0..j0 + LANES];
+                        let cm: [f32; LANES] = std::array::from_fn(|l| mins.get(j0 + l));
                         let d: [f32; LANES] = std::array::from_fn(|l| na + nb[l] - 2.0 * acc_q[l]);
                         // A branch-free test of all lanes first: almost every group fails it.
                         let row_thr = row_min[r] + f.eps2;
@@ -455,9 +468,9 @@ fn filter_rows<const FMA: bool>(
                                 out[r].push((dl, j as u32));
                                 row_min[r] = row_min[r].min(dl);
                             }
-                            if dl <= cols.min[j] + f.eps2 {
-                                cols.seen.push((j as u32, i as u32, dl));
-                                cols.min[j] = cols.min[j].min(dl);
+                            if dl <= mins.get(j) + f.eps2 {
+                                seen.push((j as u32, i as u32, dl));
+                                mins.lower(j, dl);
                             }
                         }
                     }
@@ -476,10 +489,11 @@ unsafe fn filter_rows_fma(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
-    cols: &mut ColumnCandidates,
+    mins: &SharedMin,
+    seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    filter_rows::<true>(src, f, rows, cols, out)
+    filter_rows::<true>(src, f, rows, mins, seen, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -488,33 +502,35 @@ unsafe fn filter_rows_avx512(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
-    cols: &mut ColumnCandidates,
+    mins: &SharedMin,
+    seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    filter_rows::<true>(src, f, rows, cols, out)
+    filter_rows::<true>(src, f, rows, mins, seen, out)
 }
 
 fn run_filter(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
-    cols: &mut ColumnCandidates,
+    mins: &SharedMin,
+    seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
     {
         // SAFETY: the CPU supports AVX-512F and FMA, checked just above.
-        return unsafe { filter_rows_avx512(src, f, rows, cols, out) };
+        return unsafe { filter_rows_avx512(src, f, rows, mins, seen, out) };
     }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU supports AVX2 and FMA, checked just above. Only the filter uses
         // fused operations; the error bound covers both paths and the final distances are
         // the exact sums either way.
-        return unsafe { filter_rows_fma(src, f, rows, cols, out) };
+        return unsafe { filter_rows_fma(src, f, rows, mins, seen, out) };
     }
-    filter_rows::<false>(src, f, rows, cols, out)
+    filter_rows::<false>(src, f, rows, mins, seen, out)
 }
 
 /// Per column, the approximate distance to the nearest of a few sample rows (the same
@@ -558,28 +574,27 @@ fn nearest_both_filtered(src: &Features, tgt: &Features) -> Option<NearestBoth> 
     let f = Filter::new(src, tgt)?;
     let (n, m) = (src.len(), tgt.len());
     let mut row_cands: Vec<Vec<(f32, u32)>> = vec![Vec::new(); n];
-    let bound = column_bounds(src, tgt, &f);
-    let cols = row_cands
+    let mins = SharedMin::new(&column_bounds(src, tgt, &f));
+    let seen = row_cands
         .par_chunks_mut(SLAB)
         .enumerate()
-        .fold(
-            || ColumnCandidates::new(&bound),
-            |mut cols, (s, out)| {
-                let start = s * SLAB;
-                run_filter(src, &f, start..start + out.len(), &mut cols, out);
-                cols
-            },
-        )
-        .reduce(|| ColumnCandidates::new(&bound), ColumnCandidates::merge);
+        .fold(Seen::new, |mut seen, (s, out)| {
+            let start = s * SLAB;
+            run_filter(src, &f, start..start + out.len(), &mins, &mut seen, out);
+            seen
+        })
+        .reduce(Seen::new, |mut a, b| {
+            a.extend(b);
+            a
+        });
     let rows: Vec<(f32, u32)> = row_cands
         .par_iter()
         .enumerate()
         .map(|(i, c)| best_exact(src.row(i), tgt, c.iter().map(|&(_, j)| j)))
         .collect();
-    let mut seen: Vec<(u32, u32)> = cols
-        .seen
+    let mut seen: Vec<(u32, u32)> = seen
         .into_par_iter()
-        .filter(|&(j, _, d)| d <= cols.min[j as usize] + f.eps2)
+        .filter(|&(j, _, d)| d <= mins.get(j as usize) + f.eps2)
         .map(|(j, i, _)| (j, i))
         .collect();
     seen.par_sort_unstable();
