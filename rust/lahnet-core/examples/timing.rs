@@ -40,8 +40,9 @@ fn main() {
         );
         return;
     }
-    if only.as_deref() == Some("match") {
-        for size in [5000usize, 20000] {
+    if let Some(which) = only.as_deref().filter(|o| o.starts_with("match")) {
+        let sizes: &[usize] = if which == "match5000" { &[5000] } else { &[5000, 20000] };
+        for &size in sizes {
             let mut unit = |len: usize| -> Vec<f32> {
                 let mut v: Vec<f32> = rng.normals(len).into_iter().map(|x| x as f32).collect();
                 for row in v.chunks_mut(32) {
