@@ -41,7 +41,11 @@ fn main() {
         return;
     }
     if let Some(which) = only.as_deref().filter(|o| o.starts_with("match")) {
-        let sizes: &[usize] = if which == "match5000" { &[5000] } else { &[5000, 20000] };
+        let sizes: &[usize] = if which == "match5000" {
+            &[5000]
+        } else {
+            &[5000, 20000]
+        };
         for &size in sizes {
             let mut unit = |len: usize| -> Vec<f32> {
                 let mut v: Vec<f32> = rng.normals(len).into_iter().map(|x| x as f32).collect();
