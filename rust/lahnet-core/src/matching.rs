@@ -389,28 +389,29 @@ impl SharedMin {
 /// `(column, row, approximate distance)` of the column candidates a task recorded.
 type Seen = Vec<(u32, u32, f32)>;
 
-/// Dot products of two rows with a block of targets (`[k][target]`), each summed over
-/// `k` in order; every target vector loaded serves both rows, and fixed-size chunks keep
-/// the loop free of bounds checks.
+/// Dot products of `R` rows with a block of targets (`[k][target]`), each summed over
+/// `k` in order; every target vector loaded serves all `R` rows, and fixed-size chunks keep
+/// the loop free of bounds checks. The block is done in halves to bound register use.
 #[inline(always)]
-fn dot_block2<const FMA: bool>(
-    a0: &[f32],
-    a1: &[f32],
+fn dot_rows<const FMA: bool, const R: usize>(
+    a: [&[f32]; R],
     block: &[f32],
-) -> [[[f32; LANES]; FILTER_GROUPS]; 2] {
-    let mut acc = [[[0.0f32; LANES]; FILTER_GROUPS]; 2];
+) -> [[[f32; LANES]; FILTER_GROUPS]; R] {
+    let mut acc = [[[0.0f32; LANES]; FILTER_GROUPS]; R];
+    let dim = a[0].len();
     for half in 0..2 {
         let groups = half * FILTER_GROUPS / 2..(half + 1) * FILTER_GROUPS / 2;
-        for ((&x0, &x1), bk) in a0.iter().zip(a1).zip(block.chunks_exact(BLOCK)) {
+        for (k, bk) in block.chunks_exact(BLOCK).enumerate().take(dim) {
+            let x: [f32; R] = std::array::from_fn(|r| a[r][k]);
             for q in groups.clone() {
                 for l in 0..LANES {
                     let b = bk[q * LANES + l];
-                    if FMA {
-                        acc[0][q][l] = x0.mul_add(b, acc[0][q][l]);
-                        acc[1][q][l] = x1.mul_add(b, acc[1][q][l]);
-                    } else {
-                        acc[0][q][l] += x0 * b;
-                        acc[1][q][l] += x1 * b;
+                    for r in 0..R {
+                        acc[r][q][l] = if FMA {
+                            x[r].mul_add(b, acc[r][q][l])
+                        } else {
+                            x[r] * b + acc[r][q][l]
+                        };
                     }
                 }
             }
@@ -426,7 +427,7 @@ const TILE_BYTES: usize = 32 * 1024;
 /// every pair of rows of the slab passes over a tile before the next one is loaded: the
 /// dot products are then bound by FMA throughput, not by streaming targets from L2.
 #[inline(always)]
-fn filter_rows<const FMA: bool>(
+fn filter_rows<const FMA: bool, const R: usize>(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
@@ -438,20 +439,28 @@ fn filter_rows<const FMA: bool>(
     let tile = (TILE_BYTES / (BLOCK * dim * 4)).max(1);
     let norms: Vec<f32> = rows.clone().map(|i| sq_norm(src.row(i))).collect();
     let mut row_min = vec![f32::INFINITY; out.len()];
+    // A plain copy of the shared column minima for the tile in hand, read with vector
+    // loads; it may lag behind the shared values, which only admits extra candidates.
+    let mut local_min = vec![f32::INFINITY; f.norms.len()];
     for t0 in (0..f.blocks()).step_by(tile) {
+        let cols = t0 * BLOCK..((t0 + tile).min(f.blocks())) * BLOCK;
+        for j in cols {
+            local_min[j] = mins.get(j);
+        }
         let row_ids: Vec<usize> = rows.clone().collect();
-        for pair in (0..row_ids.len()).step_by(2) {
-            let r1 = (pair + 1).min(row_ids.len() - 1); // an odd slab repeats its last row
+        for first in (0..row_ids.len()).step_by(R) {
+            // A short last group repeats its last row; the copies are skipped below.
+            let group: [usize; R] = std::array::from_fn(|r| (first + r).min(row_ids.len() - 1));
+            let distinct = (row_ids.len() - first).min(R);
             for blk in t0..(t0 + tile).min(f.blocks()) {
                 let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
-                let accs = dot_block2::<FMA>(src.row(row_ids[pair]), src.row(row_ids[r1]), block);
-                let both = [(pair, &accs[0]), (r1, &accs[1])];
-                for &(r, acc) in &both[..if r1 == pair { 1 } else { 2 }] {
+                let accs = dot_rows::<FMA, R>(group.map(|r| src.row(row_ids[r])), block);
+                for (&r, acc) in group.iter().zip(&accs).take(distinct) {
                     let (i, na) = (row_ids[r], norms[r]);
                     for (q, acc_q) in acc.iter().enumerate() {
                         let j0 = (blk * FILTER_GROUPS + q) * LANES;
                         let nb = &f.norms[j0..j0 + LANES];
-                        let cm: [f32; LANES] = std::array::from_fn(|l| mins.get(j0 + l));
+                        let cm = &local_min[j0..j0 + LANES];
                         let d: [f32; LANES] = std::array::from_fn(|l| na + nb[l] - 2.0 * acc_q[l]);
                         // A branch-free test of all lanes first: almost every group fails it.
                         let row_thr = row_min[r] + f.eps2;
@@ -468,8 +477,9 @@ fn filter_rows<const FMA: bool>(
                                 out[r].push((dl, j as u32));
                                 row_min[r] = row_min[r].min(dl);
                             }
-                            if dl <= mins.get(j) + f.eps2 {
+                            if dl <= local_min[j] + f.eps2 {
                                 seen.push((j as u32, i as u32, dl));
+                                local_min[j] = local_min[j].min(dl);
                                 mins.lower(j, dl);
                             }
                         }
@@ -493,7 +503,7 @@ unsafe fn filter_rows_fma(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    filter_rows::<true>(src, f, rows, mins, seen, out)
+    filter_rows::<true, 2>(src, f, rows, mins, seen, out)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -506,7 +516,7 @@ unsafe fn filter_rows_avx512(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    filter_rows::<true>(src, f, rows, mins, seen, out)
+    filter_rows::<true, 4>(src, f, rows, mins, seen, out)
 }
 
 fn run_filter(
@@ -530,7 +540,7 @@ fn run_filter(
         // the exact sums either way.
         return unsafe { filter_rows_fma(src, f, rows, mins, seen, out) };
     }
-    filter_rows::<false>(src, f, rows, mins, seen, out)
+    filter_rows::<false, 2>(src, f, rows, mins, seen, out)
 }
 
 /// Per column, the approximate distance to the nearest of a few sample rows (the same
