@@ -507,7 +507,7 @@ unsafe fn filter_rows_fma(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
+#[target_feature(enable = "avx512f")]
 unsafe fn filter_rows_avx512(
     src: &Features,
     f: &Filter,
@@ -516,10 +516,134 @@ unsafe fn filter_rows_avx512(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    filter_rows::<true, 4>(src, f, rows, mins, seen, out)
+    // The same filter as `filter_rows`, written with AVX-512 intrinsics: four rows by one
+    // block of 64 targets per step (16 accumulators, every target vector loaded once for
+    // four rows), then a masked test of each row's 64 distances.
+    use std::arch::x86_64::*;
+    const R: usize = 4;
+    let dim = f.dim;
+    let tile = (TILE_BYTES / (BLOCK * dim * 4)).max(1);
+    let row_ids: Vec<usize> = rows.collect();
+    let norms: Vec<f32> = row_ids.iter().map(|&i| sq_norm(src.row(i))).collect();
+    let mut row_min = vec![f32::INFINITY; out.len()];
+    let mut local_min = vec![f32::INFINITY; f.norms.len()];
+    let eps2 = _mm512_set1_ps(f.eps2);
+    let mut d = [0.0f32; BLOCK];
+    for t0 in (0..f.blocks()).step_by(tile) {
+        let t1 = (t0 + tile).min(f.blocks());
+        for (j, slot) in local_min
+            .iter_mut()
+            .enumerate()
+            .take(t1 * BLOCK)
+            .skip(t0 * BLOCK)
+        {
+            *slot = mins.get(j);
+        }
+        for first in (0..row_ids.len()).step_by(R) {
+            let group: [usize; R] = std::array::from_fn(|r| (first + r).min(row_ids.len() - 1));
+            let distinct = (row_ids.len() - first).min(R);
+            let a: [&[f32]; R] = group.map(|r| src.row(row_ids[r]));
+            for blk in t0..t1 {
+                let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
+                let mut acc = [[_mm512_setzero_ps(); 4]; R];
+                for (k, bk) in block.chunks_exact(BLOCK).enumerate() {
+                    let p = bk.as_ptr();
+                    // SAFETY: `bk` holds BLOCK = 64 floats, four unaligned 16-lane loads.
+                    let b = unsafe {
+                        [
+                            _mm512_loadu_ps(p),
+                            _mm512_loadu_ps(p.add(16)),
+                            _mm512_loadu_ps(p.add(32)),
+                            _mm512_loadu_ps(p.add(48)),
+                        ]
+                    };
+                    for r in 0..R {
+                        let x = _mm512_set1_ps(a[r][k]);
+                        for q in 0..4 {
+                            acc[r][q] = _mm512_fmadd_ps(x, b[q], acc[r][q]);
+                        }
+                    }
+                }
+                let j0 = blk * BLOCK;
+                for r in 0..distinct {
+                    let row = group[r];
+                    let na = _mm512_set1_ps(norms[row]);
+                    let thr = _mm512_set1_ps(row_min[row] + f.eps2);
+                    let mut hit: u16 = 0;
+                    let mut dv = [_mm512_setzero_ps(); 4];
+                    for q in 0..4 {
+                        // SAFETY: norms and local_min hold whole blocks (padded lengths).
+                        let (nb, cm) = unsafe {
+                            (
+                                _mm512_loadu_ps(f.norms.as_ptr().add(j0 + 16 * q)),
+                                _mm512_loadu_ps(local_min.as_ptr().add(j0 + 16 * q)),
+                            )
+                        };
+                        // (na + nb) - 2 acc, as the portable path.
+                        dv[q] = _mm512_sub_ps(
+                            _mm512_add_ps(na, nb),
+                            _mm512_add_ps(acc[r][q], acc[r][q]),
+                        );
+                        hit |= _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dv[q], thr)
+                            | _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dv[q], _mm512_add_ps(cm, eps2));
+                    }
+                    if hit == 0 {
+                        continue;
+                    }
+                    for (q, v) in dv.iter().enumerate() {
+                        // SAFETY: 16 floats into the 64-float buffer at 16 q.
+                        unsafe { _mm512_storeu_ps(d.as_mut_ptr().add(16 * q), *v) };
+                    }
+                    let i = row_ids[row];
+                    for (t, &dt) in d.iter().enumerate() {
+                        let j = j0 + t;
+                        if dt <= row_min[row] + f.eps2 {
+                            out[row].push((dt, j as u32));
+                            row_min[row] = row_min[row].min(dt);
+                        }
+                        if dt <= local_min[j] + f.eps2 {
+                            seen.push((j as u32, i as u32, dt));
+                            local_min[j] = local_min[j].min(dt);
+                            mins.lower(j, dt);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for (cands, &m) in out.iter_mut().zip(&row_min) {
+        cands.retain(|c| c.0 <= m + f.eps2);
+    }
+}
+
+/// The filter's instruction-set paths; every one keeps the same candidates' guarantee.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Path {
+    Portable,
+    Avx2Fma,
+    Avx512,
+}
+
+impl Path {
+    /// The paths this CPU can run, fastest last.
+    fn available() -> Vec<Path> {
+        let mut out = vec![Path::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            let fma = std::arch::is_x86_feature_detected!("fma");
+            if fma && std::arch::is_x86_feature_detected!("avx2") {
+                out.push(Path::Avx2Fma);
+            }
+            if fma && std::arch::is_x86_feature_detected!("avx512f") {
+                out.push(Path::Avx512);
+            }
+        }
+        out
+    }
 }
 
 fn run_filter(
+    path: Path,
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
@@ -527,20 +651,16 @@ fn run_filter(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma")
-    {
-        // SAFETY: the CPU supports AVX-512F and FMA, checked just above.
-        return unsafe { filter_rows_avx512(src, f, rows, mins, seen, out) };
+    match path {
+        // SAFETY: `Path::available` offered these paths only where the CPU has the
+        // features. Only the filter uses fused operations; the error bound covers every
+        // path and the final distances are the exact sums either way.
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx512 => unsafe { filter_rows_avx512(src, f, rows, mins, seen, out) },
+        #[cfg(target_arch = "x86_64")]
+        Path::Avx2Fma => unsafe { filter_rows_fma(src, f, rows, mins, seen, out) },
+        _ => filter_rows::<false, 2>(src, f, rows, mins, seen, out),
     }
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU supports AVX2 and FMA, checked just above. Only the filter uses
-        // fused operations; the error bound covers both paths and the final distances are
-        // the exact sums either way.
-        return unsafe { filter_rows_fma(src, f, rows, mins, seen, out) };
-    }
-    filter_rows::<false, 2>(src, f, rows, mins, seen, out)
 }
 
 /// Per column, the approximate distance to the nearest of a few sample rows (the same
@@ -581,6 +701,11 @@ fn best_exact(a: &[f32], side: &Features, candidates: impl Iterator<Item = u32>)
 /// Exact nearest neighbours in both directions through the filter; `None` when the
 /// features are too large for its error bound.
 fn nearest_both_filtered(src: &Features, tgt: &Features) -> Option<NearestBoth> {
+    let fastest = *Path::available().last().expect("the portable path");
+    nearest_both_filtered_on(fastest, src, tgt)
+}
+
+fn nearest_both_filtered_on(path: Path, src: &Features, tgt: &Features) -> Option<NearestBoth> {
     let f = Filter::new(src, tgt)?;
     let (n, m) = (src.len(), tgt.len());
     let mut row_cands: Vec<Vec<(f32, u32)>> = vec![Vec::new(); n];
@@ -590,7 +715,15 @@ fn nearest_both_filtered(src: &Features, tgt: &Features) -> Option<NearestBoth> 
         .enumerate()
         .fold(Seen::new, |mut seen, (s, out)| {
             let start = s * SLAB;
-            run_filter(src, &f, start..start + out.len(), &mins, &mut seen, out);
+            run_filter(
+                path,
+                src,
+                &f,
+                start..start + out.len(),
+                &mins,
+                &mut seen,
+                out,
+            );
             seen
         })
         .reduce(Seen::new, |mut a, b| {
