@@ -58,7 +58,7 @@ def bench_matching(rows: list, torch, faiss) -> None:
         b = rng.normal(size=(n, 32)).astype(np.float32)
         a /= np.linalg.norm(a, axis=1, keepdims=True)
         b /= np.linalg.norm(b, axis=1, keepdims=True)
-        reps = 3 if n <= 5000 else 1
+        reps = 10 if n <= 5000 else 2
         t_lr = best(lambda a=a, b=b: lr.mutual_matches(a, b), reps)
         t_fa = t_th = math.nan
         if faiss:
