@@ -420,6 +420,93 @@ fn dot_rows<const FMA: bool, const R: usize>(
     acc
 }
 
+/// The state of one slab's scan: its rows, their norms and running minima, and a plain
+/// copy of the shared column minima for the tile in hand (read with vector loads; it may
+/// lag behind the shared values, which only admits extra candidates).
+struct SlabScan<'a> {
+    f: &'a Filter,
+    mins: &'a SharedMin,
+    seen: &'a mut Seen,
+    rows: Vec<usize>,
+    norms: Vec<f32>,
+    row_min: Vec<f32>,
+    local_min: Vec<f32>,
+}
+
+impl<'a> SlabScan<'a> {
+    fn new(
+        src: &Features,
+        f: &'a Filter,
+        rows: Range<usize>,
+        mins: &'a SharedMin,
+        seen: &'a mut Seen,
+    ) -> Self {
+        let rows: Vec<usize> = rows.collect();
+        let norms = rows.iter().map(|&i| sq_norm(src.row(i))).collect();
+        let row_min = vec![f32::INFINITY; rows.len()];
+        Self {
+            f,
+            mins,
+            seen,
+            rows,
+            norms,
+            row_min,
+            local_min: vec![f32::INFINITY; f.norms.len()],
+        }
+    }
+
+    /// `(first, end)` block ranges of tiles that fit L1.
+    fn tiles(&self) -> Vec<(usize, usize)> {
+        let tile = (TILE_BYTES / (BLOCK * self.f.dim * 4)).max(1);
+        let blocks = self.f.blocks();
+        (0..blocks)
+            .step_by(tile)
+            .map(|t| (t, (t + tile).min(blocks)))
+            .collect()
+    }
+
+    fn refresh(&mut self, t0: usize, t1: usize) {
+        for j in t0 * BLOCK..t1 * BLOCK {
+            self.local_min[j] = self.mins.get(j);
+        }
+    }
+
+    /// `R` slab rows from `first` (a short last group repeats its last row) and how many
+    /// of them are distinct.
+    fn group<const R: usize>(&self, first: usize) -> ([usize; R], usize) {
+        let last = self.rows.len() - 1;
+        (
+            std::array::from_fn(|r| (first + r).min(last)),
+            (self.rows.len() - first).min(R),
+        )
+    }
+
+    /// Records the candidates among approximate distances `d` of slab row `r` to the
+    /// targets from `j0` on: within the window of the row's or the column's running minimum.
+    fn record(&mut self, r: usize, j0: usize, d: &[f32], cands: &mut Vec<(f32, u32)>) {
+        let eps2 = self.f.eps2;
+        for (t, &dt) in d.iter().enumerate() {
+            let j = j0 + t;
+            if dt <= self.row_min[r] + eps2 {
+                cands.push((dt, j as u32));
+                self.row_min[r] = self.row_min[r].min(dt);
+            }
+            if dt <= self.local_min[j] + eps2 {
+                self.seen.push((j as u32, self.rows[r] as u32, dt));
+                self.local_min[j] = self.local_min[j].min(dt);
+                self.mins.lower(j, dt);
+            }
+        }
+    }
+
+    /// Drops the row candidates that fell out of the final window.
+    fn finish(self, out: &mut [Vec<(f32, u32)>]) {
+        for (cands, &m) in out.iter_mut().zip(&self.row_min) {
+            cands.retain(|c| c.0 <= m + self.f.eps2);
+        }
+    }
+}
+
 /// Bytes of target features kept hot while a slab of rows passes over them (about L1).
 const TILE_BYTES: usize = 32 * 1024;
 
@@ -435,62 +522,37 @@ fn filter_rows<const FMA: bool, const R: usize>(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
+    let mut scan = SlabScan::new(src, f, rows, mins, seen);
     let dim = f.dim;
-    let tile = (TILE_BYTES / (BLOCK * dim * 4)).max(1);
-    let norms: Vec<f32> = rows.clone().map(|i| sq_norm(src.row(i))).collect();
-    let mut row_min = vec![f32::INFINITY; out.len()];
-    // A plain copy of the shared column minima for the tile in hand, read with vector
-    // loads; it may lag behind the shared values, which only admits extra candidates.
-    let mut local_min = vec![f32::INFINITY; f.norms.len()];
-    for t0 in (0..f.blocks()).step_by(tile) {
-        let cols = t0 * BLOCK..((t0 + tile).min(f.blocks())) * BLOCK;
-        for j in cols {
-            local_min[j] = mins.get(j);
-        }
-        let row_ids: Vec<usize> = rows.clone().collect();
-        for first in (0..row_ids.len()).step_by(R) {
-            // A short last group repeats its last row; the copies are skipped below.
-            let group: [usize; R] = std::array::from_fn(|r| (first + r).min(row_ids.len() - 1));
-            let distinct = (row_ids.len() - first).min(R);
-            for blk in t0..(t0 + tile).min(f.blocks()) {
+    for (t0, t1) in scan.tiles() {
+        scan.refresh(t0, t1);
+        for first in (0..scan.rows.len()).step_by(R) {
+            let (group, distinct) = scan.group::<R>(first);
+            for blk in t0..t1 {
                 let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
-                let accs = dot_rows::<FMA, R>(group.map(|r| src.row(row_ids[r])), block);
+                let accs = dot_rows::<FMA, R>(group.map(|r| src.row(scan.rows[r])), block);
                 for (&r, acc) in group.iter().zip(&accs).take(distinct) {
-                    let (i, na) = (row_ids[r], norms[r]);
                     for (q, acc_q) in acc.iter().enumerate() {
                         let j0 = (blk * FILTER_GROUPS + q) * LANES;
                         let nb = &f.norms[j0..j0 + LANES];
-                        let cm = &local_min[j0..j0 + LANES];
+                        let na = scan.norms[r];
                         let d: [f32; LANES] = std::array::from_fn(|l| na + nb[l] - 2.0 * acc_q[l]);
                         // A branch-free test of all lanes first: almost every group fails it.
-                        let row_thr = row_min[r] + f.eps2;
+                        let (row_thr, cm) =
+                            (scan.row_min[r] + f.eps2, &scan.local_min[j0..j0 + LANES]);
                         let mut hit = false;
                         for l in 0..LANES {
                             hit |= (d[l] <= row_thr) | (d[l] <= cm[l] + f.eps2);
                         }
-                        if !hit {
-                            continue;
-                        }
-                        for (l, &dl) in d.iter().enumerate() {
-                            let j = j0 + l;
-                            if dl <= row_min[r] + f.eps2 {
-                                out[r].push((dl, j as u32));
-                                row_min[r] = row_min[r].min(dl);
-                            }
-                            if dl <= local_min[j] + f.eps2 {
-                                seen.push((j as u32, i as u32, dl));
-                                local_min[j] = local_min[j].min(dl);
-                                mins.lower(j, dl);
-                            }
+                        if hit {
+                            scan.record(r, j0, &d, &mut out[r]);
                         }
                     }
                 }
             }
         }
     }
-    for (cands, &m) in out.iter_mut().zip(&row_min) {
-        cands.retain(|c| c.0 <= m + f.eps2);
-    }
+    scan.finish(out);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -521,28 +583,15 @@ unsafe fn filter_rows_avx512(
     // four rows), then a masked test of each row's 64 distances.
     use std::arch::x86_64::*;
     const R: usize = 4;
+    let mut scan = SlabScan::new(src, f, rows, mins, seen);
     let dim = f.dim;
-    let tile = (TILE_BYTES / (BLOCK * dim * 4)).max(1);
-    let row_ids: Vec<usize> = rows.collect();
-    let norms: Vec<f32> = row_ids.iter().map(|&i| sq_norm(src.row(i))).collect();
-    let mut row_min = vec![f32::INFINITY; out.len()];
-    let mut local_min = vec![f32::INFINITY; f.norms.len()];
     let eps2 = _mm512_set1_ps(f.eps2);
     let mut d = [0.0f32; BLOCK];
-    for t0 in (0..f.blocks()).step_by(tile) {
-        let t1 = (t0 + tile).min(f.blocks());
-        for (j, slot) in local_min
-            .iter_mut()
-            .enumerate()
-            .take(t1 * BLOCK)
-            .skip(t0 * BLOCK)
-        {
-            *slot = mins.get(j);
-        }
-        for first in (0..row_ids.len()).step_by(R) {
-            let group: [usize; R] = std::array::from_fn(|r| (first + r).min(row_ids.len() - 1));
-            let distinct = (row_ids.len() - first).min(R);
-            let a: [&[f32]; R] = group.map(|r| src.row(row_ids[r]));
+    for (t0, t1) in scan.tiles() {
+        scan.refresh(t0, t1);
+        for first in (0..scan.rows.len()).step_by(R) {
+            let (group, distinct) = scan.group::<R>(first);
+            let a: [&[f32]; R] = group.map(|r| src.row(scan.rows[r]));
             for blk in t0..t1 {
                 let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
                 let mut acc = [[_mm512_setzero_ps(); 4]; R];
@@ -565,10 +614,9 @@ unsafe fn filter_rows_avx512(
                     }
                 }
                 let j0 = blk * BLOCK;
-                for r in 0..distinct {
-                    let row = group[r];
-                    let na = _mm512_set1_ps(norms[row]);
-                    let thr = _mm512_set1_ps(row_min[row] + f.eps2);
+                for (&row, acc_r) in group.iter().zip(&acc).take(distinct) {
+                    let na = _mm512_set1_ps(scan.norms[row]);
+                    let thr = _mm512_set1_ps(scan.row_min[row] + f.eps2);
                     let mut hit: u16 = 0;
                     let mut dv = [_mm512_setzero_ps(); 4];
                     for q in 0..4 {
@@ -576,44 +624,27 @@ unsafe fn filter_rows_avx512(
                         let (nb, cm) = unsafe {
                             (
                                 _mm512_loadu_ps(f.norms.as_ptr().add(j0 + 16 * q)),
-                                _mm512_loadu_ps(local_min.as_ptr().add(j0 + 16 * q)),
+                                _mm512_loadu_ps(scan.local_min.as_ptr().add(j0 + 16 * q)),
                             )
                         };
                         // (na + nb) - 2 acc, as the portable path.
-                        dv[q] = _mm512_sub_ps(
-                            _mm512_add_ps(na, nb),
-                            _mm512_add_ps(acc[r][q], acc[r][q]),
-                        );
+                        dv[q] =
+                            _mm512_sub_ps(_mm512_add_ps(na, nb), _mm512_add_ps(acc_r[q], acc_r[q]));
                         hit |= _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dv[q], thr)
                             | _mm512_cmp_ps_mask::<_CMP_LE_OQ>(dv[q], _mm512_add_ps(cm, eps2));
                     }
-                    if hit == 0 {
-                        continue;
-                    }
-                    for (q, v) in dv.iter().enumerate() {
-                        // SAFETY: 16 floats into the 64-float buffer at 16 q.
-                        unsafe { _mm512_storeu_ps(d.as_mut_ptr().add(16 * q), *v) };
-                    }
-                    let i = row_ids[row];
-                    for (t, &dt) in d.iter().enumerate() {
-                        let j = j0 + t;
-                        if dt <= row_min[row] + f.eps2 {
-                            out[row].push((dt, j as u32));
-                            row_min[row] = row_min[row].min(dt);
+                    if hit != 0 {
+                        for (q, v) in dv.iter().enumerate() {
+                            // SAFETY: 16 floats into the 64-float buffer at 16 q.
+                            unsafe { _mm512_storeu_ps(d.as_mut_ptr().add(16 * q), *v) };
                         }
-                        if dt <= local_min[j] + f.eps2 {
-                            seen.push((j as u32, i as u32, dt));
-                            local_min[j] = local_min[j].min(dt);
-                            mins.lower(j, dt);
-                        }
+                        scan.record(row, j0, &d, &mut out[row]);
                     }
                 }
             }
         }
     }
-    for (cands, &m) in out.iter_mut().zip(&row_min) {
-        cands.retain(|c| c.0 <= m + f.eps2);
-    }
+    scan.finish(out);
 }
 
 /// The filter's instruction-set paths; every one keeps the same candidates' guarantee.
