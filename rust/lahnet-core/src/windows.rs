@@ -132,26 +132,41 @@ pub fn check_window_size(window_size: usize) -> Result<()> {
 
 /// Hashes and sorts the points; see the module docs for the ordering guarantees.
 pub fn partition(points: &[Point], params: &PartitionParams) -> Result<Partition> {
-    let (keys, hashes) = partition_keys(points, params)?;
+    let (keys, hashes) = keys_and_hashes(points, params)?;
+    let order = sort_indices(points, &keys);
     Ok(Partition {
-        order: sort_indices(points, &keys),
-        hashes,
+        order,
+        hashes: hashes.unwrap_or(keys),
     })
 }
 
 /// `(sort key, reported hash)` of every point: the first half of [`partition`].
 pub fn partition_keys(points: &[Point], params: &PartitionParams) -> Result<(Vec<u64>, Vec<u64>)> {
+    let (keys, hashes) = keys_and_hashes(points, params)?;
+    let hashes = hashes.unwrap_or_else(|| keys.clone());
+    Ok((keys, hashes))
+}
+
+/// Sort keys, and the reported hashes where they differ from the keys (`None` for the
+/// curve schemes, whose key is the hash: no copy of it is made).
+fn keys_and_hashes(
+    points: &[Point],
+    params: &PartitionParams,
+) -> Result<(Vec<u64>, Option<Vec<u64>>)> {
     check_bins_rounds(params.bins, params.rounds)?;
     check_len(points)?;
     check_finite(points)?;
     Ok(match params.scheme {
-        Scheme::Paper => paper_keys(points, params)?,
-        Scheme::Morton => curve_keys(points, morton),
+        Scheme::Paper => {
+            let (keys, bins) = paper_keys(points, params)?;
+            (keys, Some(bins))
+        }
+        Scheme::Morton => (curve_keys(points, morton), None),
         Scheme::Hilbert => {
             let curve = HilbertCurve::new(MAX_BITS);
-            curve_keys(points, |c| curve.index(c))
+            (curve_keys(points, |c| curve.index(c)), None)
         }
-        Scheme::LshHilbert => lsh_hilbert_keys(points, params.seed),
+        Scheme::LshHilbert => (lsh_hilbert_keys(points, params.seed), None),
     })
 }
 
@@ -173,15 +188,15 @@ fn to_f64(p: &Point) -> [f64; 3] {
     [p[0] as f64, p[1] as f64, p[2] as f64]
 }
 
-/// Sort key and reported hash are the same curve index.
-fn curve_keys(points: &[Point], key: impl Fn([u32; 3]) -> u64 + Sync) -> (Vec<u64>, Vec<u64>) {
+/// The curve index of every point: sort key and reported hash at once.
+fn curve_keys(points: &[Point], key: impl Fn([u32; 3]) -> u64 + Sync) -> Vec<u64> {
     let grid = bounding_grid(points, MAX_BITS);
     let scale = grid.scale();
     let keys: Vec<u64> = points
         .par_iter()
         .map(|p| key(grid.cell_scaled(to_f64(p), scale)))
         .collect();
-    (keys.clone(), keys)
+    keys
 }
 
 /// Bits to hold every bin index `0..bins`.
@@ -226,7 +241,7 @@ fn paper_keys(points: &[Point], params: &PartitionParams) -> Result<(Vec<u64>, V
     Ok((keys, bins))
 }
 
-fn lsh_hilbert_keys(points: &[Point], seed: u64) -> (Vec<u64>, Vec<u64>) {
+fn lsh_hilbert_keys(points: &[Point], seed: u64) -> Vec<u64> {
     let frame = RandomFrame::new(seed);
     let (lo, hi) = bounds(points);
     let centre: [f64; 3] = std::array::from_fn(|a| (lo[a] as f64 + hi[a] as f64) * 0.5);
@@ -268,7 +283,7 @@ fn lsh_hilbert_keys(points: &[Point], seed: u64) -> (Vec<u64>, Vec<u64>) {
         .par_iter()
         .map(|p| curve.index(grid.cell_scaled(rotated(p), scale)))
         .collect();
-    (keys.clone(), keys)
+    keys
 }
 
 /// Total order of exact coordinates (IEEE total order, x then y then z).
