@@ -3,14 +3,18 @@
 //! * [`voxel`]: voxel-grid downsampling (one point per occupied voxel).
 //! * [`windows`]: the LSH window partition of the paper (§3) and locality-preserving
 //!   alternatives, built from [`lsh`] hashes and [`sfc`] curves.
+//! * [`kernel_map`], [`plan`]: sparse-convolution kernel maps and the per-cloud geometry
+//!   plan the network runs on.
 //!
 //! Every function is parallel over the ambient rayon pool and deterministic: the same
 //! input and seed give the same output whatever the number of threads.
 
 pub mod error;
+pub mod kernel_map;
 pub mod knn;
 pub mod lsh;
 pub mod matching;
+pub mod plan;
 pub mod points;
 pub mod ransac;
 pub mod rng;

@@ -5,6 +5,7 @@ mod convert;
 mod errors;
 mod estimation;
 mod geometry;
+mod plan;
 mod threads;
 
 use pyo3::prelude::*;
@@ -45,6 +46,8 @@ mod _native {
     use super::estimation::{knn, mutual_matches, overlap_ratio, radius_pairs, ransac};
     #[pymodule_export]
     use super::geometry::{lsh_projections, partition, random_frame, schemes, voxel_downsample};
+    #[pymodule_export]
+    use super::plan::geometry_plan;
     #[pymodule_export]
     use super::{_panic_for_test, get_num_threads, set_num_threads, LahnetError};
 

@@ -1,0 +1,127 @@
+"""Sparse convolution on torch primitives: gather -> matmul -> scatter-add over kernel maps
+built by the Rust core (DESIGN.md §4.4).
+
+A custom autograd Function keeps only the inputs for backward (plain autograd over the
+same ops would keep every offset's gathered rows: twice the peak memory). Weights are
+``(K, C_in, C_out)``, slot ``k`` the kernel offset of a dense ``(k, k, k)`` weight, so
+``weight[k] == dense_conv3d_weight[:, :, dx, dy, dz].T``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+from .plan import KernelMap
+
+
+class _SparseConv(torch.autograd.Function):
+    @staticmethod
+    def forward(
+        ctx: Any,
+        feats: torch.Tensor,
+        weight: torch.Tensor,
+        src: torch.Tensor,
+        dst: torch.Tensor,
+        ptr: tuple[int, ...],
+        n_out: int,
+        identity: int,
+    ) -> torch.Tensor:
+        ctx.save_for_backward(feats, weight, src, dst)
+        ctx.ptr, ctx.identity = ptr, identity
+        if identity >= 0:  # the centre of a stride-1 map pairs every voxel with itself
+            out = feats @ weight[identity]
+        else:
+            out = feats.new_zeros(n_out, weight.shape[2])
+        for k in range(weight.shape[0]):
+            s, e = ptr[k], ptr[k + 1]
+            if k == identity or s == e:
+                continue
+            out.index_add_(0, dst[s:e], feats.index_select(0, src[s:e]) @ weight[k])
+        return out
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        feats, weight, src, dst = ctx.saved_tensors
+        ptr, identity = ctx.ptr, ctx.identity
+        need_x, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        grad = grad.contiguous()
+        gx = torch.zeros_like(feats) if need_x else None
+        gw = torch.zeros_like(weight) if need_w else None
+        for k in range(weight.shape[0]):
+            s, e = ptr[k], ptr[k + 1]
+            if s == e:
+                continue
+            if k == identity:
+                g, x = grad, feats
+                if gx is not None:
+                    gx += g @ weight[k].T
+            else:
+                g = grad.index_select(0, dst[s:e])
+                x = feats.index_select(0, src[s:e])
+                if gx is not None:
+                    gx.index_add_(0, src[s:e], g @ weight[k].T)
+            if gw is not None:
+                gw[k] = x.T @ g
+        return gx, gw, None, None, None, None, None
+
+
+def sparse_conv(
+    feats: torch.Tensor, weight: torch.Tensor, kmap: KernelMap, *, transpose: bool = False
+) -> torch.Tensor:
+    """Applies ``weight`` (K, C_in, C_out) along ``kmap``; ``transpose`` runs a stride-2 map
+    backwards (coarse -> fine), the transposed convolution."""
+    if not isinstance(kmap.input, torch.Tensor) or kmap.input.device != feats.device:
+        kmap = kmap.to(feats.device)
+    if weight.shape[0] != kmap.volume:
+        raise ValueError(f"weight has {weight.shape[0]} offsets, the map {kmap.volume}")
+    if transpose:
+        src, dst, n_in, n_out = kmap.output, kmap.input, kmap.n_out, kmap.n_in
+    else:
+        src, dst, n_in, n_out = kmap.input, kmap.output, kmap.n_in, kmap.n_out
+    if feats.shape[0] != n_in:
+        raise ValueError(f"features have {feats.shape[0]} rows, the map expects {n_in}")
+    identity = kmap.volume // 2 if kmap.submanifold and not transpose else -1
+    return _SparseConv.apply(feats, weight, src, dst, kmap.ptr, n_out, identity)
+
+
+class SparseConv(nn.Module):
+    """A sparse 3D convolution (no bias unless asked): stride 1 on a level's own voxels,
+    stride 2 down a level, or (``transpose``) stride 2 up a level."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int = 3,
+        *,
+        bias: bool = False,
+        transpose: bool = False,
+    ) -> None:
+        super().__init__()
+        self.kernel_size, self.transpose = kernel_size, transpose
+        volume = kernel_size**3
+        self.weight = nn.Parameter(torch.empty(volume, in_channels, out_channels))
+        self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
+        # He init over the receptive field (fan_in = K * C_in), as for a dense conv.
+        nn.init.normal_(self.weight, std=math.sqrt(2.0 / (volume * in_channels)))
+
+    def forward(self, x: torch.Tensor, kmap: KernelMap) -> torch.Tensor:
+        if kmap.kernel_size != self.kernel_size:
+            raise ValueError(f"a {self.kernel_size}-kernel conv got a {kmap.kernel_size} map")
+        out = sparse_conv(x, self.weight, kmap, transpose=self.transpose)
+        return out + self.bias if self.bias is not None else out
+
+    def extra_repr(self) -> str:
+        _, cin, cout = self.weight.shape
+        kind = ", transpose" if self.transpose else ""
+        return f"{cin}, {cout}, kernel_size={self.kernel_size}{kind}"
+
+
+def batch_norm(channels: int, momentum: float = 0.05) -> nn.BatchNorm1d:
+    """Batch norm over active voxels: a plain BatchNorm1d on the (N, C) feature matrix
+    (FCGF's bn_momentum 0.05)."""
+    return nn.BatchNorm1d(channels, momentum=momentum)

@@ -1,0 +1,349 @@
+//! Sparse-convolution kernel maps: for every kernel offset, the (input voxel, output voxel)
+//! pairs it connects, and the coordinate hierarchy (stride-2 parents) they run on.
+//!
+//! Conventions, shared with the torch side (`lahnet_rs.model.sparse`) and with dense
+//! `torch.nn.functional.conv3d` (cross-correlation), coordinates in voxels of each level:
+//! * a stride-1 convolution of odd kernel size `k` gives output `x` the inputs `x + d`,
+//!   `d ∈ [-k/2, k/2]³`;
+//! * a stride-2 convolution of kernel 3 gives coarse output `y` the fine inputs `2y + d`,
+//!   `d ∈ [-1, 1]³` (dense `conv3d(stride=2, padding=1)`); the transposed convolution
+//!   uses the same pairs the other way round (dense `conv_transpose3d(stride=2, padding=1)`);
+//! * offset `d` is kernel slot `((dx + r)·k + (dy + r))·k + (dz + r)`, `r = k/2`, the layout of
+//!   a dense `(k, k, k)` weight.
+//!
+//! Pairs are grouped by offset (CSR), and within an offset ordered by output voxel, so the
+//! maps are the same whatever the thread count.
+
+use crate::error::{invalid, Result};
+use rayon::prelude::*;
+
+pub type Coord = [i32; 3];
+
+/// Largest kernel side accepted (a 15³ kernel already has 3375 offsets).
+pub const MAX_KERNEL: usize = 15;
+const EMPTY: u32 = u32::MAX;
+const CHUNK: usize = 1024;
+/// Coordinates are kept within ±2^29 so `2c + d` never overflows `i32`.
+pub const COORD_RANGE: i32 = 1 << 29;
+
+/// Coordinates -> index, open addressing with linear probing (load ≤ 1/2).
+#[derive(Debug, Clone)]
+pub struct CoordTable {
+    keys: Vec<Coord>,
+    vals: Vec<u32>,
+    mask: usize,
+}
+
+#[inline]
+fn hash(c: &Coord) -> usize {
+    let h = (c[0] as u32 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (c[1] as u32 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ (c[2] as u32 as u64).wrapping_mul(0x1656_67B1_9E37_79F9);
+    (h ^ (h >> 29)) as usize
+}
+
+impl CoordTable {
+    /// Indexes `coords`; duplicated coordinates are an error (a voxel set has none).
+    pub fn new(coords: &[Coord]) -> Result<Self> {
+        if coords.len() >= EMPTY as usize {
+            return invalid(format!("too many voxels: {}", coords.len()));
+        }
+        let cap = (coords.len() * 2).next_power_of_two().max(16);
+        let mut t = Self {
+            keys: vec![[0; 3]; cap],
+            vals: vec![EMPTY; cap],
+            mask: cap - 1,
+        };
+        for (i, c) in coords.iter().enumerate() {
+            if c.iter().any(|x| x.abs() >= COORD_RANGE) {
+                return invalid(format!(
+                    "voxel coordinates must lie within ±2^29, row {i} is {c:?} \
+                     (is the voxel size far too small?)"
+                ));
+            }
+            let mut s = hash(c) & t.mask;
+            while t.vals[s] != EMPTY {
+                if t.keys[s] == *c {
+                    let j = t.vals[s];
+                    return invalid(format!(
+                        "voxel coordinates must be unique: rows {j} and {i} are both {c:?}"
+                    ));
+                }
+                s = (s + 1) & t.mask;
+            }
+            t.keys[s] = *c;
+            t.vals[s] = i as u32;
+        }
+        Ok(t)
+    }
+
+    #[inline]
+    pub fn get(&self, c: &Coord) -> Option<u32> {
+        let mut s = hash(c) & self.mask;
+        loop {
+            let v = self.vals[s];
+            if v == EMPTY {
+                return None;
+            }
+            if self.keys[s] == *c {
+                return Some(v);
+            }
+            s = (s + 1) & self.mask;
+        }
+    }
+}
+
+/// Pairs of one convolution, grouped by kernel offset: offset `k` owns
+/// `input[ptr[k]..ptr[k+1]]` and `output[ptr[k]..ptr[k+1]]`.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct KernelMap {
+    pub kernel_size: usize,
+    pub input: Vec<u32>,
+    pub output: Vec<u32>,
+    pub ptr: Vec<usize>,
+    pub n_in: usize,
+    pub n_out: usize,
+}
+
+impl KernelMap {
+    pub fn volume(&self) -> usize {
+        self.kernel_size.pow(3)
+    }
+
+    pub fn num_pairs(&self) -> usize {
+        self.input.len()
+    }
+}
+
+/// The offsets of an odd kernel in weight-slot order.
+pub fn kernel_offsets(kernel_size: usize) -> Result<Vec<Coord>> {
+    if kernel_size % 2 == 0 || kernel_size > MAX_KERNEL {
+        return invalid(format!(
+            "kernel_size must be odd and at most {MAX_KERNEL}, got {kernel_size}"
+        ));
+    }
+    let r = (kernel_size / 2) as i32;
+    let mut out = Vec::with_capacity(kernel_size.pow(3));
+    for dx in -r..=r {
+        for dy in -r..=r {
+            for dz in -r..=r {
+                out.push([dx, dy, dz]);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Output `j` reads input `scale·out[j] + d` for every offset `d` present in `table`.
+fn build(
+    table: &CoordTable,
+    n_in: usize,
+    out: &[Coord],
+    offsets: &[Coord],
+    scale: i32,
+    kernel_size: usize,
+) -> KernelMap {
+    let k = offsets.len();
+    // Per chunk of outputs, per offset, the pairs found: merged in chunk order below.
+    let chunks: Vec<Vec<Vec<[u32; 2]>>> = out
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(ci, chunk)| {
+            let mut local = vec![Vec::new(); k];
+            for (jj, c) in chunk.iter().enumerate() {
+                let j = (ci * CHUNK + jj) as u32;
+                let base = [c[0] * scale, c[1] * scale, c[2] * scale];
+                for (slot, d) in local.iter_mut().zip(offsets) {
+                    let q = [base[0] + d[0], base[1] + d[1], base[2] + d[2]];
+                    if let Some(i) = table.get(&q) {
+                        slot.push([i, j]);
+                    }
+                }
+            }
+            local
+        })
+        .collect();
+    let mut ptr = vec![0usize; k + 1];
+    for o in 0..k {
+        ptr[o + 1] = ptr[o] + chunks.iter().map(|c| c[o].len()).sum::<usize>();
+    }
+    let total = ptr[k];
+    let mut input = vec![0u32; total];
+    let mut output = vec![0u32; total];
+    // Each offset's range is written by one task, chunks in order.
+    let mut in_parts = split_ranges(&mut input, &ptr);
+    let mut out_parts = split_ranges(&mut output, &ptr);
+    in_parts
+        .par_iter_mut()
+        .zip(out_parts.par_iter_mut())
+        .enumerate()
+        .for_each(|(o, (ins, outs))| {
+            let mut at = 0;
+            for c in &chunks {
+                for &[i, j] in &c[o] {
+                    ins[at] = i;
+                    outs[at] = j;
+                    at += 1;
+                }
+            }
+        });
+    KernelMap {
+        kernel_size,
+        input,
+        output,
+        ptr,
+        n_in,
+        n_out: out.len(),
+    }
+}
+
+fn split_ranges<'a>(buf: &'a mut [u32], ptr: &[usize]) -> Vec<&'a mut [u32]> {
+    let mut parts = Vec::with_capacity(ptr.len() - 1);
+    let mut rest = buf;
+    for w in ptr.windows(2) {
+        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
+        parts.push(head);
+        rest = tail;
+    }
+    parts
+}
+
+/// A stride-1 ("submanifold") convolution of odd `kernel_size` on one voxel set.
+pub fn submanifold(coords: &[Coord], table: &CoordTable, kernel_size: usize) -> Result<KernelMap> {
+    let offsets = kernel_offsets(kernel_size)?;
+    Ok(build(table, coords.len(), coords, &offsets, 1, kernel_size))
+}
+
+/// The stride-2, kernel-3 convolution from `fine` (indexed by `fine_table`) to `coarse`.
+pub fn strided(fine: &[Coord], fine_table: &CoordTable, coarse: &[Coord]) -> KernelMap {
+    let offsets = kernel_offsets(3).expect("3 is a valid kernel size");
+    build(fine_table, fine.len(), coarse, &offsets, 2, 3)
+}
+
+/// The stride-2 parents `floor(c / 2)` of a voxel set: `(coarse voxels sorted
+/// lexicographically, parent index of each fine voxel)`. Sorting makes every coarser level
+/// independent of the input order.
+pub fn downsample(fine: &[Coord]) -> (Vec<Coord>, Vec<u32>) {
+    let parents: Vec<Coord> = fine
+        .par_iter()
+        .map(|c| [c[0] >> 1, c[1] >> 1, c[2] >> 1])
+        .collect();
+    let mut coarse = parents.clone();
+    coarse.par_sort_unstable();
+    coarse.dedup();
+    let parent = parents
+        .par_iter()
+        .map(|p| coarse.binary_search(p).expect("every parent is present") as u32)
+        .collect();
+    (coarse, parent)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn brute(fine: &[Coord], out: &[Coord], ks: usize, scale: i32) -> Vec<Vec<[u32; 2]>> {
+        kernel_offsets(ks)
+            .unwrap()
+            .iter()
+            .map(|d| {
+                let mut v = Vec::new();
+                for (j, o) in out.iter().enumerate() {
+                    let q = [
+                        o[0] * scale + d[0],
+                        o[1] * scale + d[1],
+                        o[2] * scale + d[2],
+                    ];
+                    if let Some(i) = fine.iter().position(|c| *c == q) {
+                        v.push([i as u32, j as u32]);
+                    }
+                }
+                v
+            })
+            .collect()
+    }
+
+    fn grouped(m: &KernelMap) -> Vec<Vec<[u32; 2]>> {
+        m.ptr
+            .windows(2)
+            .map(|w| (w[0]..w[1]).map(|p| [m.input[p], m.output[p]]).collect())
+            .collect()
+    }
+
+    fn cloud(n: usize, side: i32, seed: u64) -> Vec<Coord> {
+        let mut rng = crate::rng::SplitMix64::new(seed);
+        let mut v: Vec<Coord> = (0..n)
+            .map(|_| {
+                let mut c = [0; 3];
+                for x in &mut c {
+                    *x = (rng.next_u64() % side as u64) as i32 - side / 2;
+                }
+                c
+            })
+            .collect();
+        v.sort();
+        v.dedup();
+        // A fixed shuffle so that input order is not sorted.
+        v.reverse();
+        v
+    }
+
+    #[test]
+    fn submanifold_matches_brute_force() {
+        let c = cloud(3000, 20, 1);
+        let t = CoordTable::new(&c).unwrap();
+        for ks in [1, 3, 5] {
+            let m = submanifold(&c, &t, ks).unwrap();
+            assert_eq!(grouped(&m), brute(&c, &c, ks, 1));
+            let center = ks.pow(3) / 2;
+            assert_eq!(m.ptr[center + 1] - m.ptr[center], c.len());
+        }
+    }
+
+    #[test]
+    fn strided_matches_brute_force_and_parents() {
+        let c = cloud(2000, 16, 2);
+        let t = CoordTable::new(&c).unwrap();
+        let (coarse, parent) = downsample(&c);
+        assert!(coarse.windows(2).all(|w| w[0] < w[1]));
+        for (f, &p) in c.iter().zip(&parent) {
+            assert_eq!(coarse[p as usize], [f[0] >> 1, f[1] >> 1, f[2] >> 1]);
+        }
+        let m = strided(&c, &t, &coarse);
+        assert_eq!(grouped(&m), brute(&c, &coarse, 3, 2));
+    }
+
+    #[test]
+    fn same_maps_on_any_thread_count() {
+        let c = cloud(20000, 60, 3);
+        let t = CoordTable::new(&c).unwrap();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        let a = one.install(|| submanifold(&c, &t, 5).unwrap());
+        let b = four.install(|| submanifold(&c, &t, 5).unwrap());
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        assert!(kernel_offsets(4).is_err());
+        assert!(kernel_offsets(17).is_err());
+        let dup = vec![[1, 2, 3], [0, 0, 0], [1, 2, 3]];
+        let e = CoordTable::new(&dup).unwrap_err().to_string();
+        assert!(e.contains("rows 0 and 2"), "{e}");
+    }
+
+    #[test]
+    fn coordinates_out_of_range_are_an_error() {
+        let c = vec![[COORD_RANGE - 1, -COORD_RANGE + 1, 0], [COORD_RANGE, 0, 0]];
+        assert!(CoordTable::new(&c[..1]).is_ok());
+        let e = CoordTable::new(&c).unwrap_err().to_string();
+        assert!(e.contains("row 1"), "{e}");
+    }
+}

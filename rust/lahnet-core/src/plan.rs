@@ -1,0 +1,213 @@
+//! The geometry plan: everything the network needs that depends only on coordinates,
+//! built in one call per cloud (so it can run in a DataLoader worker).
+//!
+//! Level `l` holds the voxels at stride `2^l` (level 0 = the input voxels, in input order;
+//! coarser levels sorted, so they do not depend on the input order). Per level: a 3³
+//! stride-1 kernel map; between levels: the stride-2 kernel map (also used, reversed, by
+//! the transposed convolutions) and the parent index; at level 0 the first convolution's
+//! map (FCGF's `conv1`, kernel 7 indoors); and the LSH windows where transformers run.
+
+use crate::error::{invalid, Result};
+use crate::kernel_map::{downsample, strided, submanifold, Coord, CoordTable, KernelMap};
+use crate::windows::{check_window_size, partition, PartitionParams};
+use rayon::prelude::*;
+
+/// Deepest hierarchy accepted (stride 2^7 = 128 voxels).
+pub const MAX_LEVELS: usize = 8;
+
+/// Windows of `size` voxels at `level`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowSpec {
+    pub level: usize,
+    pub size: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlanParams {
+    pub levels: usize,
+    pub conv1_kernel: usize,
+    pub windows: Vec<WindowSpec>,
+    pub partition: PartitionParams,
+}
+
+impl Default for PlanParams {
+    /// The paper's LAHNet on FCGF's indoor backbone: 4 levels, conv1 kernel 7, Group
+    /// Transformer windows of 128 at stride 2 and 64 at stride 8, Interaction Transformer
+    /// windows of 32 at stride 8.
+    fn default() -> Self {
+        Self {
+            levels: 4,
+            conv1_kernel: 7,
+            windows: vec![
+                WindowSpec {
+                    level: 1,
+                    size: 128,
+                },
+                WindowSpec { level: 3, size: 64 },
+                WindowSpec { level: 3, size: 32 },
+            ],
+            partition: PartitionParams::default(),
+        }
+    }
+}
+
+/// Windows of one spec: row-major `(num_windows, size)` voxel indices of the level, -1 padded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlanWindows {
+    pub spec: WindowSpec,
+    pub index: Vec<i64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Plan {
+    /// Voxel coordinates of each level, in that level's voxel units.
+    pub coords: Vec<Vec<Coord>>,
+    /// `parents[l][i]`: the level-`l+1` voxel containing level-`l` voxel `i`.
+    pub parents: Vec<Vec<u32>>,
+    /// The first convolution (kernel `conv1_kernel`) at level 0.
+    pub conv1: KernelMap,
+    /// 3³ stride-1 maps, one per level.
+    pub sub3: Vec<KernelMap>,
+    /// Stride-2 kernel-3 maps from level `l` (input) to level `l+1` (output).
+    pub down: Vec<KernelMap>,
+    pub windows: Vec<PlanWindows>,
+}
+
+fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
+    if coords.is_empty() {
+        return invalid("cannot plan an empty cloud: it has no voxels");
+    }
+    if params.levels == 0 || params.levels > MAX_LEVELS {
+        return invalid(format!(
+            "levels must be in [1, {MAX_LEVELS}], got {}",
+            params.levels
+        ));
+    }
+    for w in &params.windows {
+        check_window_size(w.size)?;
+        if w.level >= params.levels {
+            return invalid(format!(
+                "a window level must be below levels = {}, got {}",
+                params.levels, w.level
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Builds the plan of one voxelised cloud (unique integer voxel coordinates).
+pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
+    check(coords.as_slice(), params)?;
+    let table0 = CoordTable::new(&coords)?;
+    let conv1 = submanifold(&coords, &table0, params.conv1_kernel)?;
+    let mut levels = vec![coords];
+    let mut tables = vec![table0];
+    let mut parents = Vec::new();
+    let mut down = Vec::new();
+    for l in 1..params.levels {
+        let (coarse, parent) = downsample(&levels[l - 1]);
+        down.push(strided(&levels[l - 1], &tables[l - 1], &coarse));
+        tables.push(CoordTable::new(&coarse)?);
+        levels.push(coarse);
+        parents.push(parent);
+    }
+    let sub3 = levels
+        .par_iter()
+        .zip(tables.par_iter())
+        .map(|(c, t)| submanifold(c, t, 3))
+        .collect::<Result<Vec<_>>>()?;
+    let windows = params
+        .windows
+        .iter()
+        .map(|&spec| level_windows(&levels[spec.level], spec, &params.partition))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Plan {
+        coords: levels,
+        parents,
+        conv1,
+        sub3,
+        down,
+        windows,
+    })
+}
+
+fn level_windows(coords: &[Coord], spec: WindowSpec, p: &PartitionParams) -> Result<PlanWindows> {
+    let pts: Vec<[f32; 3]> = coords
+        .par_iter()
+        .map(|c| [c[0] as f32, c[1] as f32, c[2] as f32])
+        .collect();
+    let index = partition(&pts, p)?.windows(spec.size)?;
+    Ok(PlanWindows { spec, index })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shell(n: i32) -> Vec<Coord> {
+        // Voxels of a sphere shell: surface-like occupancy, as in a scan.
+        let mut v = Vec::new();
+        for x in -n..=n {
+            for y in -n..=n {
+                for z in -n..=n {
+                    let r2 = x * x + y * y + z * z;
+                    if (n - 1) * (n - 1) <= r2 && r2 <= n * n {
+                        v.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn plan_is_consistent() {
+        let c = shell(24);
+        let n = c.len();
+        let p = plan(c, &PlanParams::default()).unwrap();
+        assert_eq!(p.coords.len(), 4);
+        assert_eq!(p.coords[0].len(), n);
+        for l in 0..3 {
+            assert_eq!(p.parents[l].len(), p.coords[l].len());
+            assert_eq!(p.down[l].n_in, p.coords[l].len());
+            assert_eq!(p.down[l].n_out, p.coords[l + 1].len());
+            // Every fine voxel reaches its parent through exactly one offset.
+            assert!(p.down[l].num_pairs() >= p.coords[l].len());
+        }
+        assert_eq!(p.conv1.kernel_size, 7);
+        for w in &p.windows {
+            let m = p.coords[w.spec.level].len();
+            let mut seen: Vec<i64> = w.index.iter().copied().filter(|&i| i >= 0).collect();
+            seen.sort();
+            assert_eq!(seen, (0..m as i64).collect::<Vec<_>>());
+            assert_eq!(w.index.len() % w.spec.size, 0);
+        }
+    }
+
+    #[test]
+    fn coarse_levels_ignore_input_order() {
+        let c = shell(12);
+        let mut r = c.clone();
+        r.reverse();
+        let a = plan(c, &PlanParams::default()).unwrap();
+        let b = plan(r, &PlanParams::default()).unwrap();
+        assert_eq!(a.coords[1..], b.coords[1..]);
+        assert_eq!(a.sub3[1..], b.sub3[1..]);
+        assert_eq!(a.windows[1..], b.windows[1..]);
+    }
+
+    #[test]
+    fn bad_params_are_errors() {
+        let c = shell(5);
+        assert!(plan(Vec::new(), &PlanParams::default()).is_err());
+        let mut p = PlanParams::default();
+        p.levels = 0;
+        assert!(plan(c.clone(), &p).is_err());
+        let mut p = PlanParams::default();
+        p.windows[0].level = 4;
+        assert!(plan(c.clone(), &p).is_err());
+        let mut p = PlanParams::default();
+        p.conv1_kernel = 6;
+        assert!(plan(c, &p).is_err());
+    }
+}

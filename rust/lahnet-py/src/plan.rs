@@ -1,0 +1,111 @@
+//! The geometry plan as a dict of numpy arrays (validated and wrapped by
+//! `lahnet_rs.model.plan`).
+
+use crate::convert::{mat, vec1};
+use crate::errors::run;
+use lahnet_core::kernel_map::{Coord, KernelMap};
+use lahnet_core::plan::{plan, PlanParams, WindowSpec};
+use lahnet_core::{PartitionParams, Scheme};
+use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+use rayon::prelude::*;
+
+fn coords(arr: &PyReadonlyArray2<'_, i32>) -> PyResult<Vec<Coord>> {
+    let shape = arr.shape();
+    if shape[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "voxel coordinates must have shape (N, 3), got ({}, {})",
+            shape[0], shape[1]
+        )));
+    }
+    let not_c = || PyValueError::new_err("voxel coordinates must be C-contiguous");
+    if !arr.is_c_contiguous() {
+        return Err(not_c());
+    }
+    let flat = arr.as_slice().map_err(|_| not_c())?;
+    Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+}
+
+fn widen(v: &[u32]) -> Vec<i64> {
+    v.par_iter().map(|&i| i as i64).collect()
+}
+
+fn kernel_dict<'py>(py: Python<'py>, m: &KernelMap) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("kernel_size", m.kernel_size)?;
+    d.set_item("input", vec1(py, widen(&m.input)))?;
+    d.set_item("output", vec1(py, widen(&m.output)))?;
+    d.set_item("ptr", vec1(py, m.ptr.iter().map(|&p| p as i64).collect()))?;
+    d.set_item("n_in", m.n_in)?;
+    d.set_item("n_out", m.n_out)?;
+    Ok(d)
+}
+
+/// Builds the plan of one voxelised cloud; see `lahnet_core::plan`.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+pub fn geometry_plan<'py>(
+    py: Python<'py>,
+    coords_arr: PyReadonlyArray2<'py, i32>,
+    levels: usize,
+    conv1_kernel: usize,
+    windows: Vec<(usize, usize)>,
+    scheme: &str,
+    bins: usize,
+    rounds: usize,
+    seed: u64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let c = coords(&coords_arr)?;
+    let scheme = scheme
+        .parse::<Scheme>()
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    let params = PlanParams {
+        levels,
+        conv1_kernel,
+        windows: windows
+            .into_iter()
+            .map(|(level, size)| WindowSpec { level, size })
+            .collect(),
+        partition: PartitionParams {
+            bins,
+            rounds,
+            scheme,
+            seed,
+        },
+    };
+    let p = run(py, move || plan(c, &params))?;
+    let out = PyDict::new(py);
+    let level_coords = PyList::empty(py);
+    for c in &p.coords {
+        level_coords.append(mat(py, c.iter().flatten().copied().collect(), 3)?)?;
+    }
+    out.set_item("coords", level_coords)?;
+    let parents = PyList::empty(py);
+    for v in &p.parents {
+        parents.append(vec1(py, widen(v)))?;
+    }
+    out.set_item("parents", parents)?;
+    out.set_item("conv1", kernel_dict(py, &p.conv1)?)?;
+    let sub3 = PyList::empty(py);
+    for m in &p.sub3 {
+        sub3.append(kernel_dict(py, m)?)?;
+    }
+    out.set_item("sub3", sub3)?;
+    let down = PyList::empty(py);
+    for m in &p.down {
+        down.append(kernel_dict(py, m)?)?;
+    }
+    out.set_item("down", down)?;
+    let wins = PyList::empty(py);
+    for w in p.windows {
+        let d = PyDict::new(py);
+        d.set_item("level", w.spec.level)?;
+        d.set_item("size", w.spec.size)?;
+        d.set_item("index", mat(py, w.index, w.spec.size)?)?;
+        wins.append(d)?;
+    }
+    out.set_item("windows", wins)?;
+    Ok(out)
+}
