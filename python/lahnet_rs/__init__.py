@@ -4,7 +4,7 @@ The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released
 public API is this package.
 """
 
-from . import data, gtlog, metrics
+from . import data, gtlog, metrics, model
 from ._native import LahnetError, __version__
 from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
 from .geometry import (
@@ -18,6 +18,7 @@ from .geometry import (
 )
 from .gtlog import read_gt_info, read_gt_log
 from .io import read_points
+from .model import LAHNet, LAHNetConfig, extract_features, geometry_plan, load_model
 from .ransac import RansacResult, ransac
 from .threads import get_num_threads, num_threads, set_num_threads
 from .windows import Windows, window_rms_radius
@@ -25,16 +26,22 @@ from .windows import Windows, window_rms_radius
 __all__ = [
     "DEFAULT_SCHEME",
     "SCHEMES",
+    "LAHNet",
+    "LAHNetConfig",
     "LahnetError",
     "RansacResult",
     "Windows",
     "__version__",
     "data",
+    "extract_features",
+    "geometry_plan",
     "get_num_threads",
     "gtlog",
     "knn",
+    "load_model",
     "lsh_projections",
     "metrics",
+    "model",
     "mutual_matches",
     "num_threads",
     "overlap_ratio",

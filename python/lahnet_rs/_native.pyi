@@ -1,4 +1,6 @@
 # Type stubs of the PyO3 binding (rust/lahnet-py). Private: use the lahnet_rs API.
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
@@ -54,3 +56,13 @@ def ransac(
     edge_ratio: float,
     refine_rounds: int,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool]: ...
+def geometry_plan(
+    coords_arr: npt.NDArray[np.int32],
+    levels: int,
+    conv1_kernel: int,
+    windows: list[tuple[int, int]],
+    scheme: str,
+    bins: int,
+    rounds: int,
+    seed: int,
+) -> dict[str, Any]: ...

@@ -117,7 +117,7 @@ impl KernelMap {
 
 /// The offsets of an odd kernel in weight-slot order.
 pub fn kernel_offsets(kernel_size: usize) -> Result<Vec<Coord>> {
-    if kernel_size % 2 == 0 || kernel_size > MAX_KERNEL {
+    if kernel_size.is_multiple_of(2) || kernel_size > MAX_KERNEL {
         return invalid(format!(
             "kernel_size must be odd and at most {MAX_KERNEL}, got {kernel_size}"
         ));

@@ -200,14 +200,18 @@ mod tests {
     fn bad_params_are_errors() {
         let c = shell(5);
         assert!(plan(Vec::new(), &PlanParams::default()).is_err());
-        let mut p = PlanParams::default();
-        p.levels = 0;
+        let p = PlanParams {
+            levels: 0,
+            ..Default::default()
+        };
         assert!(plan(c.clone(), &p).is_err());
         let mut p = PlanParams::default();
         p.windows[0].level = 4;
         assert!(plan(c.clone(), &p).is_err());
-        let mut p = PlanParams::default();
-        p.conv1_kernel = 6;
+        let p = PlanParams {
+            conv1_kernel: 6,
+            ..Default::default()
+        };
         assert!(plan(c, &p).is_err());
     }
 }

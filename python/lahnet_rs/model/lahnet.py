@@ -1,0 +1,282 @@
+"""LAHNet: FCGF's sparse-conv U-Net + Group Transformers in the encoder + an Interaction
+Transformer at the bottleneck (paper §4; DESIGN.md §4.2). Both switches off = FCGF."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..geometry import DEFAULT_SCHEME, voxelize
+from .attention import GroupTransformer, InteractionTransformer
+from .backbone import ResUNet
+from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
+
+FORMAT = "lahnet-model/1"
+
+
+@dataclass
+class LAHNetConfig:
+    """The network's hyper-parameters; defaults are the paper's (FCGF backbone, indoors)."""
+
+    in_channels: int = 1
+    out_channels: int = 32
+    channels: tuple[int, int, int, int] = (32, 64, 128, 256)
+    tr_channels: tuple[int, int, int, int] = (64, 64, 64, 128)
+    conv1_kernel: int = 7
+    bn_momentum: float = 0.05
+    normalize: bool = True
+    group_transformer: bool = True
+    interaction_transformer: bool = True
+    #: Group Transformers: levels (strides 2 and 8: the 64- and 256-channel stages), window
+    #: sizes, heads and head widths (paper: M = [128, 64], heads [2, 4] x [32, 64]).
+    gt_levels: tuple[int, ...] = (1, 3)
+    gt_windows: tuple[int, ...] = (128, 64)
+    gt_heads: tuple[int, ...] = (2, 4)
+    gt_head_dims: tuple[int, ...] = (32, 64)
+    cwn: int = 2
+    it_window: int = 32
+    it_heads: int = 4
+    it_head_dim: int = 128
+    ffn_ratio: int = 2
+    positional_encoding: bool = True
+    scheme: str = DEFAULT_SCHEME
+    bins: int = 64
+    rounds: int = 4
+    seed: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "channels",
+            "tr_channels",
+            "gt_levels",
+            "gt_windows",
+            "gt_heads",
+            "gt_head_dims",
+        ):
+            setattr(self, name, tuple(int(v) for v in getattr(self, name)))
+        n = len(self.gt_levels)
+        if not (len(self.gt_windows) == len(self.gt_heads) == len(self.gt_head_dims) == n):
+            raise ValueError("gt_levels, gt_windows, gt_heads, gt_head_dims must match in length")
+        if any(not 0 <= lv < 4 for lv in self.gt_levels):
+            raise ValueError(f"gt_levels must be in [0, 3], got {self.gt_levels}")
+        if self.cwn < 0:
+            raise ValueError(f"cwn must be >= 0, got {self.cwn}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> LAHNetConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown LAHNet config keys: {sorted(unknown)}")
+        return cls(**d)
+
+    @property
+    def window_specs(self) -> list[tuple[int, int]]:
+        specs = []
+        if self.group_transformer:
+            specs += list(zip(self.gt_levels, self.gt_windows, strict=True))
+        if self.interaction_transformer:
+            specs.append((3, self.it_window))
+        return list(dict.fromkeys(specs))
+
+
+class LAHNet(nn.Module):
+    """The descriptor network. ``model(source, target)`` takes two :class:`GeometryPlan`
+    (or two equal-length lists of them, a batch of pairs) and returns ``(F_p, F_q)``: (N, 32)
+    features aligned with the input voxels (lists for a batch)."""
+
+    def __init__(self, config: LAHNetConfig | None = None, **overrides: Any) -> None:
+        super().__init__()
+        cfg = config or LAHNetConfig()
+        if overrides:
+            cfg = LAHNetConfig.from_dict({**asdict(cfg), **overrides})
+        self.config = cfg
+        self.backbone = ResUNet(
+            in_channels=cfg.in_channels,
+            out_channels=cfg.out_channels,
+            channels=cfg.channels,
+            tr_channels=cfg.tr_channels,
+            conv1_kernel=cfg.conv1_kernel,
+            bn_momentum=cfg.bn_momentum,
+            normalize=cfg.normalize,
+        )
+        self.gt = nn.ModuleList()
+        if cfg.group_transformer:
+            for lv, win, heads, hd in zip(
+                cfg.gt_levels, cfg.gt_windows, cfg.gt_heads, cfg.gt_head_dims, strict=True
+            ):
+                self.gt.append(
+                    GroupTransformer(
+                        cfg.channels[lv],
+                        heads,
+                        hd,
+                        level=lv,
+                        window=win,
+                        cwn=cfg.cwn,
+                        ffn_ratio=cfg.ffn_ratio,
+                        positional_encoding=cfg.positional_encoding,
+                    )
+                )
+        self.it = (
+            InteractionTransformer(
+                cfg.channels[3],
+                cfg.it_heads,
+                cfg.it_head_dim,
+                level=3,
+                window=cfg.it_window,
+                ffn_ratio=cfg.ffn_ratio,
+            )
+            if cfg.interaction_transformer
+            else None
+        )
+
+    # -- geometry -------------------------------------------------------------------------
+    def plan(self, coords: Any) -> GeometryPlan:
+        """The geometry plan this configuration needs, from unique voxel coordinates."""
+        c = self.config
+        return geometry_plan(
+            coords,
+            levels=4,
+            conv1_kernel=c.conv1_kernel,
+            windows=c.window_specs,
+            scheme=c.scheme,
+            bins=c.bins,
+            rounds=c.rounds,
+            seed=c.seed,
+        )
+
+    @property
+    def device(self) -> torch.device:
+        return self.backbone.final.weight.device
+
+    # -- forward --------------------------------------------------------------------------
+    def _cross_window_seed(self) -> int | None:
+        # Training draws cross windows from torch's global RNG (seeded and checkpointed by
+        # the trainer); evaluation seeds each cloud's draw with the config seed: fixed choices.
+        return None if self.training else self.config.seed
+
+    def forward_batch(self, plan: BatchPlan, pairs: Sequence[tuple[int, int]] = ()) -> torch.Tensor:
+        """Features (N_0, out) of every voxel of a batched plan; ``pairs`` lists the
+        (source, target) cloud indices the Interaction Transformer connects."""
+        if self.it is not None and not pairs:
+            raise ValueError("the Interaction Transformer needs pairs of clouds")
+        seed = self._cross_window_seed()
+        by_level: dict[int, list[GroupTransformer]] = {}
+        for gt in self.gt:
+            by_level.setdefault(gt.level, []).append(gt)
+
+        def hook(level: int, x: torch.Tensor) -> torch.Tensor:
+            for gt in by_level.get(level, []):
+                x = gt(x, plan, seed)
+            if level == 3 and self.it is not None:
+                x = self.it(x, plan, pairs)
+            return x
+
+        return self.backbone(plan, hook)
+
+    def forward(
+        self,
+        source: GeometryPlan | Sequence[GeometryPlan],
+        target: GeometryPlan | Sequence[GeometryPlan],
+    ) -> tuple[Any, Any]:
+        single = isinstance(source, GeometryPlan)
+        src = [source] if single else list(source)
+        tgt = [target] if isinstance(target, GeometryPlan) else list(target)
+        if len(src) != len(tgt) or not src:
+            raise ValueError(f"need as many sources as targets, got {len(src)} and {len(tgt)}")
+        b = len(src)
+        batch = collate_plans(src + tgt, self.device)
+        feats = batch.split(self.forward_batch(batch, [(i, b + i) for i in range(b)]))
+        fp, fq = feats[:b], feats[b:]
+        return (fp[0], fq[0]) if single else (fp, fq)
+
+    # -- persistence ----------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Writes ``<path>.safetensors`` and ``<path>.json`` (config); returns the weights path."""
+        from safetensors.torch import save_file
+
+        base = _base(path)
+        base.parent.mkdir(parents=True, exist_ok=True)
+        tensors = {k: v.detach().cpu().contiguous() for k, v in self.state_dict().items()}
+        save_file(tensors, str(base.with_suffix(".safetensors")), metadata={"format": FORMAT})
+        meta = {"format": FORMAT, "config": asdict(self.config)}
+        base.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
+        return base.with_suffix(".safetensors")
+
+
+def _base(path: str | Path) -> Path:
+    p = Path(path)
+    return p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
+
+
+def load_model(path: str | Path, *, device: torch.device | str | None = None) -> LAHNet:
+    """Loads a model saved by :meth:`LAHNet.save` (safetensors + JSON, no pickle), in
+    eval mode."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    base = _base(path)
+    cfg_path, w_path = base.with_suffix(".json"), base.with_suffix(".safetensors")
+    for p in (cfg_path, w_path):
+        if not p.is_file():
+            raise ValueError(f"model file not found: {p}")
+    try:
+        meta = json.loads(cfg_path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{cfg_path} is not valid JSON: {e}") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ValueError(f"{cfg_path} is not a lahnet model config (format {FORMAT!r})")
+    model = LAHNet(LAHNetConfig.from_dict(meta["config"]))
+    try:
+        state = load_file(str(w_path))
+    except (SafetensorError, OSError) as e:
+        raise ValueError(f"cannot read weights {w_path}: {e}") from None
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(
+            f"{w_path} does not match its config: missing {missing[:5]}, unexpected "
+            f"{unexpected[:5]}"
+        )
+    return model.to(device or "cpu").eval()
+
+
+@torch.no_grad()
+def extract_features(
+    model: LAHNet,
+    source: Any,
+    target: Any,
+    *,
+    voxel_size: float = 0.025,
+    device: torch.device | str | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Voxelises both clouds, builds their plans and runs the model under ``no_grad``.
+
+    Returns ``(src_voxels, src_feats, tgt_voxels, tgt_feats)`` as numpy: the kept points
+    (K, 3) float32 (first point of each voxel) and their (K, 32) float32 features.
+    """
+    from .._validate import as_points
+
+    if device is not None:
+        model = model.to(device)
+    pts = []
+    plans = []
+    for cloud in (source, target):
+        p = as_points(cloud)
+        coords, index = voxelize(p, voxel_size)
+        pts.append(p[index])
+        plans.append(model.plan(coords))
+    was_training = model.training
+    model.eval()
+    try:
+        fp, fq = model(plans[0], plans[1])
+    finally:
+        model.train(was_training)
+    return pts[0], fp.float().cpu().numpy(), pts[1], fq.float().cpu().numpy()
