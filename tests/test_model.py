@@ -258,3 +258,32 @@ def test_real_pair_forward_fits_in_memory(real_dir: Path) -> None:
     assert 10_000 < len(sv) < 40_000
     np.testing.assert_allclose(np.linalg.norm(sf, axis=1), 1, atol=1e-5)
     assert grown_gib < 8, f"peak memory grew by {grown_gib:.1f} GiB"
+
+
+class _Plans(torch.utils.data.Dataset):
+    def __init__(self, clouds: list[np.ndarray]) -> None:
+        self.clouds = clouds
+
+    def __len__(self) -> int:
+        return len(self.clouds)
+
+    def __getitem__(self, i: int):
+        return lr.geometry_plan(voxels(self.clouds[i]), windows=((1, 32), (3, 16), (3, 8)))
+
+
+def test_plans_build_in_dataloader_workers(pair) -> None:
+    clouds = [pair[0], pair[1], pair[0][::2], pair[1][::2]]
+    loader = torch.utils.data.DataLoader(
+        _Plans(clouds),
+        batch_size=2,
+        num_workers=2,
+        collate_fn=list,
+        multiprocessing_context="fork",
+        timeout=120,
+    )
+    m = model().eval()
+    for (a, b), i in zip(loader, (0, 2), strict=True):
+        with torch.no_grad():
+            fp, _ = m(a, b)
+            ref, _ = m(m.plan(voxels(clouds[i])), m.plan(voxels(clouds[i + 1])))
+        torch.testing.assert_close(fp, ref)

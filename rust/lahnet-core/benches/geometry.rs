@@ -2,6 +2,7 @@
 //! The comparisons against numpy, torch and Open3D are in benches/bench_geometry.py.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use lahnet_core::plan::{plan, PlanParams};
 use lahnet_core::rng::SplitMix64;
 use lahnet_core::{partition, voxel_downsample, PartitionParams, Point, Scheme};
 use std::time::Duration;
@@ -59,5 +60,17 @@ fn bench_voxel(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_partition, bench_voxel);
+/// The geometry plan of a 3DMatch-size cloud: ~20k voxels at 2.5 cm.
+fn bench_plan(c: &mut Criterion) {
+    let mut g = c.benchmark_group("plan");
+    g.sample_size(10).measurement_time(Duration::from_secs(3));
+    let grid = voxel_downsample(&room(400_000), 0.025).expect("valid voxel size");
+    g.throughput(Throughput::Elements(grid.coords.len() as u64));
+    g.bench_function(BenchmarkId::new("lahnet-default", grid.coords.len()), |b| {
+        b.iter(|| plan(grid.coords.clone(), &PlanParams::default()).expect("valid plan"))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench_partition, bench_voxel, bench_plan);
 criterion_main!(benches);
