@@ -64,3 +64,79 @@ def test_npy_npz_and_kitti_bin(tmp_path, rng):
     np.save(tmp_path / "obj.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(ValueError, match=r"obj\.npy"):
         lr.read_points(tmp_path / "obj.npy")
+
+
+def test_pcd_ascii_binary_and_compressed(tmp_path, rng):
+    from lahnet_rs.io import write_pcd
+
+    pts = rng.normal(size=(40, 3)).astype(np.float32)
+    write_pcd(tmp_path / "b.pcd", pts)
+    write_pcd(tmp_path / "a.pcd", pts, binary=False)
+    np.testing.assert_array_equal(lr.read_points(tmp_path / "b.pcd"), pts)
+    np.testing.assert_allclose(lr.read_points(tmp_path / "a.pcd"), pts, rtol=1e-6)
+    # binary_compressed: fields stored one after another, LZF literal runs of <= 32 bytes.
+    raw = b"".join(np.ascontiguousarray(pts[:, k]).tobytes() for k in range(3))
+    lzf = b"".join(
+        bytes([len(c) - 1]) + c for c in (raw[i : i + 32] for i in range(0, len(raw), 32))
+    )
+    header = (
+        b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 40\nHEIGHT 1\n"
+        b"POINTS 40\nDATA binary_compressed\n"
+    )
+    sizes = np.array([len(lzf), len(raw)], "<u4").tobytes()
+    (tmp_path / "c.pcd").write_bytes(header + sizes + lzf)
+    np.testing.assert_array_equal(lr.read_points(tmp_path / "c.pcd"), pts)
+    (tmp_path / "cut.pcd").write_bytes(header + sizes + lzf[:-10])
+    with pytest.raises(ValueError, match=r"cut\.pcd"):
+        lr.read_points(tmp_path / "cut.pcd")
+    data = (tmp_path / "b.pcd").read_bytes()
+    (tmp_path / "short.pcd").write_bytes(data[:-7])
+    with pytest.raises(ValueError, match="truncated"):
+        lr.read_points(tmp_path / "short.pcd")
+    (tmp_path / "nohead.pcd").write_bytes(b"garbage without a header")
+    with pytest.raises(ValueError, match=r"nohead\.pcd"):
+        lr.read_points(tmp_path / "nohead.pcd")
+
+
+def test_lzf_back_references():
+    from lahnet_rs.io import _lzf_decompress
+
+    # "abc" literal, then a 6-byte reference 3 back (overlapping its own output).
+    assert _lzf_decompress(bytes([2]) + b"abc" + bytes([4 << 5, 2]), 9) == b"abcabcabc"
+    with pytest.raises(ValueError, match="before the start"):
+        _lzf_decompress(bytes([4 << 5, 9]), 6)
+
+
+def test_pth_tensors_arrays_dicts_and_refusal(tmp_path, rng):
+    import os
+
+    import torch
+
+    pts = rng.normal(size=(20, 3)).astype(np.float32)
+    torch.save(torch.from_numpy(pts), tmp_path / "t.pth")
+    torch.save(pts, tmp_path / "a.pth")
+    torch.save({"points": pts.astype(np.float64)}, tmp_path / "d.pth")
+    for name in ("t.pth", "a.pth", "d.pth"):
+        np.testing.assert_allclose(lr.read_points(tmp_path / name), pts)
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, ("echo unsafe",))
+
+    torch.save(Evil(), tmp_path / "evil.pth")
+    with pytest.raises(ValueError, match=r"evil\.pth"):
+        lr.read_points(tmp_path / "evil.pth")
+    (tmp_path / "g.pth").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match=r"g\.pth"):
+        lr.read_points(tmp_path / "g.pth")
+
+
+def test_write_points_round_trips(tmp_path, rng):
+    from lahnet_rs.io import write_points
+
+    pts = rng.normal(size=(25, 3)).astype(np.float32)
+    for suffix in ("ply", "pcd", "npy", "npz", "bin"):
+        write_points(tmp_path / f"p.{suffix}", pts)
+        np.testing.assert_array_equal(lr.read_points(tmp_path / f"p.{suffix}"), pts)
+    with pytest.raises(ValueError, match="cannot write"):
+        write_points(tmp_path / "p.xyz", pts)

@@ -48,6 +48,51 @@ def demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _band(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split("-"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LO-HI such as 0.3-1.0, got {text!r}") from None
+    return lo, hi
+
+
+def synth(args: argparse.Namespace) -> int:
+    """Generate a synthetic benchmark in the 3DMatch (indoor) or KITTI (outdoor) layout."""
+    from .data.synthetic import synth_indoor, synth_outdoor
+
+    if args.mode == "outdoor":
+        t = time.perf_counter()
+        out = synth_outdoor(args.out, scans=args.scans, seed=args.seed, sequence=args.sequence)
+        print(
+            f"wrote KITTI sequence {args.sequence} ({args.scans} scans) to {out} "
+            f"in {time.perf_counter() - t:.1f} s"
+        )
+        return 0
+    done = 0
+
+    def progress(k: int) -> None:
+        nonlocal done
+        done += k
+        print(f"\r{done}/{args.pairs} pairs", end="", file=sys.stderr, flush=True)
+
+    rep = synth_indoor(
+        args.out,
+        args.pairs,
+        overlap=args.overlap,
+        seed=args.seed,
+        grid=args.grid,
+        benchmark=args.benchmark,
+        progress=progress,
+    )
+    print(file=sys.stderr)
+    print(
+        f"wrote {rep.pairs} pairs ({rep.fragments} fragments, {rep.scenes} scenes, overlap "
+        f"{min(rep.overlaps):.2f}-{max(rep.overlaps):.2f}) to {rep.out} in {rep.seconds:.1f} s "
+        f"({rep.pairs_per_minute:.0f} pairs/min)"
+    )
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lahnet", description=__doc__)
     parser.add_argument("--version", action="version", version=f"lahnet {__version__}")
@@ -64,6 +109,22 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--window-size", type=int, default=128, help="points per window")
     p.add_argument("--seed", type=int, default=0, help="seed of the scene and the hashes")
     p.set_defaults(func=demo)
+    p = sub.add_parser("synth", help="generate a synthetic benchmark (3DMatch or KITTI layout)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--pairs", type=int, default=20, help="fragment pairs to write (indoor)")
+    p.add_argument("--mode", choices=("indoor", "outdoor"), default="indoor")
+    p.add_argument(
+        "--overlap",
+        type=_band,
+        default=(0.3, 1.0),
+        help="overlap band LO-HI (3DMatch-like 0.3-1.0, 3DLoMatch-like 0.1-0.3)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--grid", type=float, default=0.01, help="fragment grid (m), indoor")
+    p.add_argument("--benchmark", default="3DMatch", help="ground-truth folder name, indoor")
+    p.add_argument("--scans", type=int, default=60, help="LiDAR scans, outdoor")
+    p.add_argument("--sequence", default="00", help="KITTI sequence name, outdoor")
+    p.set_defaults(func=synth)
     return parser
 
 

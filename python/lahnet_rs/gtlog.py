@@ -69,10 +69,19 @@ def read_gt_info(path: PathLike) -> list[GtRecord]:
     return _read_blocks(path, 6)
 
 
-def write_gt_log(path: PathLike, records: list[GtRecord]) -> None:
-    """Writes records in the gt.log layout (e.g. estimated poses for the official tools)."""
+def _write_blocks(path: PathLike, records: list[GtRecord], rows: int) -> None:
     with open(path, "w") as f:
         for r in records:
             f.write(f"{r.i}\t{r.j}\t{r.n}\n")
-            for row in np.asarray(r.matrix, dtype=np.float64).reshape(4, 4):
+            for row in np.asarray(r.matrix, dtype=np.float64).reshape(rows, rows):
                 f.write(" ".join(f"{v:.10e}" for v in row) + "\n")
+
+
+def write_gt_log(path: PathLike, records: list[GtRecord]) -> None:
+    """Writes records in the gt.log layout (e.g. estimated poses for the official tools)."""
+    _write_blocks(path, records, 4)
+
+
+def write_gt_info(path: PathLike, records: list[GtRecord]) -> None:
+    """Writes 6x6 information matrices in the gt.info layout."""
+    _write_blocks(path, records, 6)

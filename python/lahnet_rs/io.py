@@ -1,4 +1,9 @@
-"""Point-cloud readers: one ``read_points`` that dispatches on the file suffix.
+"""Point-cloud readers and writers: ``read_points`` / ``write_points`` dispatch on the suffix.
+
+Formats: PLY (ascii and binary, via plyfile), PCD (ascii, binary and binary_compressed),
+``.npy``, ``.npz`` (``pcd`` as in FCGF's 3DMatch files, ``points`` or ``xyz``), ``.pth``
+(a tensor, an array, or a dict with one of those keys; loaded with ``weights_only=True``),
+and KITTI velodyne ``.bin`` (float32 x, y, z, reflectance).
 
 Every reader returns (N, 3) float32 metres or raises ``ValueError`` naming the file and
 the problem; a truncated or corrupt file never yields partial data.
@@ -73,11 +78,202 @@ def read_kitti_bin(path: PathLike) -> npt.NDArray[np.float32]:
     return np.ascontiguousarray(raw.reshape(-1, 4)[:, :3])
 
 
-_READERS = {".ply": read_ply, ".npy": read_npy, ".npz": read_npz, ".bin": read_kitti_bin}
+def read_kitti_scan(path: PathLike) -> npt.NDArray[np.float32]:
+    """A KITTI velodyne scan with its reflectance: (N, 4) float32."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size % 16:
+        raise ValueError(
+            f"{path}: size {size} bytes is not a whole number of 16-byte KITTI records"
+        )
+    return np.fromfile(path, dtype="<f4").reshape(-1, 4)
+
+
+_PCD_TYPES = {
+    ("F", 4): "f4",
+    ("F", 8): "f8",
+    ("I", 1): "i1",
+    ("I", 2): "i2",
+    ("I", 4): "i4",
+    ("I", 8): "i8",
+    ("U", 1): "u1",
+    ("U", 2): "u2",
+    ("U", 4): "u4",
+    ("U", 8): "u8",
+}
+
+
+def _pcd_header(data: bytes, path: Path) -> tuple[dict[str, list[str]], int]:
+    header: dict[str, list[str]] = {}
+    pos = 0
+    while True:
+        end = data.find(b"\n", pos)
+        if end < 0:
+            raise ValueError(f"{path}: PCD header has no DATA line")
+        line = data[pos:end].decode("ascii", errors="replace").strip()
+        pos = end + 1
+        if not line or line.startswith("#"):
+            continue
+        key, *vals = line.split()
+        header[key.upper()] = vals
+        if key.upper() == "DATA":
+            return header, pos
+
+
+def _lzf_decompress(src: bytes, size: int) -> bytes:
+    """LZF (liblzf) decompression, as PCD's binary_compressed uses."""
+    out = bytearray()
+    i, n = 0, len(src)
+    while i < n:
+        ctrl = src[i]
+        i += 1
+        if ctrl < 32:  # literal run of ctrl + 1 bytes
+            if i + ctrl + 1 > n:
+                raise ValueError("truncated LZF literal")
+            out += src[i : i + ctrl + 1]
+            i += ctrl + 1
+        else:  # back reference
+            length = ctrl >> 5
+            if length == 7:
+                if i >= n:
+                    raise ValueError("truncated LZF reference")
+                length += src[i]
+                i += 1
+            if i >= n:
+                raise ValueError("truncated LZF reference")
+            ref = len(out) - ((ctrl & 0x1F) << 8) - src[i] - 1
+            i += 1
+            if ref < 0:
+                raise ValueError("LZF reference before the start of the output")
+            for k in range(length + 2):  # may overlap its own output
+                out.append(out[ref + k])
+    if len(out) != size:
+        raise ValueError(f"LZF data decompressed to {len(out)} bytes, expected {size}")
+    return bytes(out)
+
+
+def read_pcd(path: PathLike) -> npt.NDArray[np.float32]:
+    """x, y, z of a PCD file (PCL's format v0.7): ascii, binary or binary_compressed."""
+    path = Path(path)
+    data = path.read_bytes()
+    try:
+        header, pos = _pcd_header(data, path)
+        fields = header["FIELDS"]
+        sizes = [int(v) for v in header["SIZE"]]
+        types = header["TYPE"]
+        counts = [int(v) for v in header.get("COUNT", ["1"] * len(fields))]
+        n = (
+            int(header["POINTS"][0])
+            if "POINTS" in header
+            else (int(header["WIDTH"][0]) * int(header["HEIGHT"][0]))
+        )
+        mode = header["DATA"][0].lower()
+    except (KeyError, IndexError, ValueError) as e:
+        raise ValueError(f"{path}: malformed PCD header ({e})") from None
+    if not (len(fields) == len(sizes) == len(types) == len(counts)):
+        raise ValueError(f"{path}: PCD FIELDS, SIZE, TYPE and COUNT differ in length")
+    if not all(k in fields for k in ("x", "y", "z")):
+        raise ValueError(f"{path}: PCD has no x, y, z fields (has {fields})")
+    try:
+        kinds = [_PCD_TYPES[(t.upper(), s)] for t, s in zip(types, sizes, strict=True)]
+    except KeyError as e:
+        raise ValueError(f"{path}: unsupported PCD field type {e}") from None
+    body = data[pos:]
+    if mode == "ascii":
+        rows = [
+            ln.split() for ln in body.decode("ascii", errors="replace").splitlines() if ln.strip()
+        ]
+        width = sum(counts)
+        if len(rows) != n or any(len(r) != width for r in rows):
+            raise ValueError(f"{path}: PCD ascii data has {len(rows)} rows, header says {n}")
+        try:
+            table = np.array(rows, dtype=np.float64)
+        except ValueError as e:
+            raise ValueError(f"{path}: PCD ascii data is not numeric ({e})") from None
+        offs = np.cumsum([0, *counts])
+        cols = [table[:, offs[fields.index(k)]] for k in ("x", "y", "z")]
+        return _as_points(np.stack(cols, axis=1), path, "x, y, z")
+    if mode == "binary":
+        dtype = np.dtype(
+            [(f, "<" + k, (c,)) for f, k, c in zip(fields, kinds, counts, strict=True)]
+        )
+        if len(body) < n * dtype.itemsize:
+            raise ValueError(
+                f"{path}: PCD binary data is truncated: {len(body)} bytes for {n} points "
+                f"of {dtype.itemsize}"
+            )
+        rec = np.frombuffer(body, dtype=dtype, count=n)
+        cols = [rec[k][:, 0] for k in ("x", "y", "z")]
+        return _as_points(np.stack(cols, axis=1), path, "x, y, z")
+    if mode == "binary_compressed":
+        if len(body) < 8:
+            raise ValueError(f"{path}: PCD compressed data is truncated")
+        csize, usize = np.frombuffer(body[:8], dtype="<u4")
+        try:
+            raw = _lzf_decompress(body[8 : 8 + int(csize)], int(usize))
+        except ValueError as e:
+            raise ValueError(f"{path}: corrupt PCD compressed data ({e})") from None
+        cols = {}
+        off = 0
+        for f, k, s, c in zip(fields, kinds, sizes, counts, strict=True):
+            nbytes = n * s * c
+            if off + nbytes > len(raw):
+                raise ValueError(f"{path}: PCD compressed data is too short for {n} points")
+            cols[f] = np.frombuffer(raw[off : off + nbytes], dtype="<" + k).reshape(n, c)[:, 0]
+            off += nbytes
+        return _as_points(np.stack([cols[k] for k in ("x", "y", "z")], axis=1), path, "x, y, z")
+    raise ValueError(f"{path}: unknown PCD DATA mode {mode!r}")
+
+
+def _numpy_globals() -> list:
+    """What ``torch.save`` of a numpy array pickles: array reconstruction and dtypes only
+    (under numpy 2 and numpy 1 module names), allowed for ``weights_only`` loading."""
+    mod = getattr(np, "_core", None) or np.core
+    rec = mod.multiarray._reconstruct
+    dtypes = [
+        type(np.dtype(t))
+        for t in ("f4", "f8", "f2", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "?")
+    ]
+    return [rec, (rec, "numpy.core.multiarray._reconstruct"), np.ndarray, np.dtype, *dtypes]
+
+
+def read_pth(path: PathLike) -> npt.NDArray[np.float32]:
+    """A ``.pth`` holding a tensor or array (N, >=3), or a dict with ``points``/``pcd``/``xyz``
+    (Predator's and GeoTransformer's 3DMatch files); never unpickles arbitrary objects."""
+    import pickle
+
+    import torch
+
+    path = Path(path)
+    try:
+        with torch.serialization.safe_globals(_numpy_globals()):
+            obj = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable .pth point cloud ({e})") from None
+    if isinstance(obj, dict):
+        key = next((k for k in ("points", "pcd", "xyz") if k in obj), None)
+        if key is None:
+            raise ValueError(f"{path}: dict has no 'points', 'pcd' or 'xyz' (has {list(obj)})")
+        obj = obj[key]
+    if isinstance(obj, torch.Tensor):
+        obj = obj.detach().cpu().numpy()
+    if not isinstance(obj, np.ndarray):
+        raise ValueError(f"{path}: holds a {type(obj).__name__}, not a tensor or array")
+    return _as_points(obj, path, "array")
+
+
+_READERS = {
+    ".ply": read_ply,
+    ".pcd": read_pcd,
+    ".npy": read_npy,
+    ".npz": read_npz,
+    ".pth": read_pth,
+    ".bin": read_kitti_bin,
+}
 
 
 def read_points(path: PathLike) -> npt.NDArray[np.float32]:
-    """Read a point cloud (.ply, .npy, .npz, KITTI .bin) as (N, 3) float32."""
+    """Read a point cloud (.ply, .pcd, .npy, .npz, .pth, KITTI .bin) as (N, 3) float32."""
     path = Path(path)
     reader = _READERS.get(path.suffix.lower())
     if reader is None:
@@ -87,3 +283,56 @@ def read_points(path: PathLike) -> npt.NDArray[np.float32]:
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
     return reader(path)
+
+
+def write_ply(path: PathLike, points: npt.ArrayLike) -> None:
+    """Binary little-endian PLY with float x, y, z (the 3DMatch fragments' format)."""
+    pts = np.ascontiguousarray(points, dtype="<f4")
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"element vertex {len(pts)}\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(pts[:, :3].tobytes())
+
+
+def write_pcd(path: PathLike, points: npt.ArrayLike, *, binary: bool = True) -> None:
+    """PCD v0.7 with float x, y, z, binary or ascii."""
+    pts = np.ascontiguousarray(np.asarray(points)[:, :3], dtype="<f4")
+    header = (
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\n"
+        "SIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+        f"WIDTH {len(pts)}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {len(pts)}\n"
+        f"DATA {'binary' if binary else 'ascii'}\n"
+    )
+    with open(path, "wb") as f:
+        f.write(header.encode("ascii"))
+        if binary:
+            f.write(pts.tobytes())
+        else:
+            np.savetxt(f, pts, fmt="%.8g")
+
+
+def write_points(path: PathLike, points: npt.ArrayLike) -> None:
+    """Writes (N, 3) points by suffix: .ply (binary), .pcd (binary), .npy, .npz (key
+    ``pcd``), .bin (KITTI: (N, 4) with reflectance, or (N, 3) padded with zeros)."""
+    path = Path(path)
+    pts = np.asarray(points, dtype=np.float32)
+    if pts.ndim != 2 or pts.shape[1] < 3:
+        raise ValueError(f"points must have shape (N, >=3), got {pts.shape}")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        write_ply(path, pts)
+    elif suffix == ".pcd":
+        write_pcd(path, pts)
+    elif suffix == ".npy":
+        np.save(path, pts[:, :3])
+    elif suffix == ".npz":
+        np.savez(path, pcd=pts[:, :3])
+    elif suffix == ".bin":
+        rec = pts[:, :4] if pts.shape[1] >= 4 else np.pad(pts[:, :3], ((0, 0), (0, 1)))
+        np.ascontiguousarray(rec, dtype="<f4").tofile(path)
+    else:
+        raise ValueError(f"{path}: cannot write suffix {path.suffix!r}")

@@ -1,14 +1,39 @@
-"""Procedural indoor geometry, generated offline from a seed.
+"""Synthetic benchmarks in the real on-disk layouts, generated offline from a seed.
 
-``synthetic_room`` samples the surfaces of a furnished room (floor, three walls, boxes,
-a table, a cylinder) with range-like noise: realistic enough to exercise voxelisation and
-window partition at 3DMatch scale without shipping any dataset.
+* :func:`synthetic_room`: points sampled on a furnished room (quick test geometry).
+* :func:`synth_indoor`: 3DMatch-like fragments — a procedural room
+  (:func:`~lahnet_rs.data.scene.indoor_scene`) scanned by a simulated depth camera, several
+  frames fused in the camera frame of the first, 1 cm grid — and pairs in an overlap band,
+  written as the 3DMatch benchmark layout (``<out>/<scene>/cloud_bin_<k>.ply`` and
+  ``<out>/<benchmark>/<scene>/{gt.log, gt.info, gt_overlap.log}``), so
+  ``ThreeDMatchBenchmark(out)`` reads it.
+* :func:`synth_outdoor`: a street scanned by a 64-beam LiDAR along a trajectory, written in
+  the KITTI odometry layout (``sequences/<seq>/velodyne/*.bin``, ``poses/<seq>.txt``).
+
+Overlap is the 3DMatch/Predator definition: the share of source points (1 cm grid) with a
+target point within 3.75 cm under the ground truth.
 """
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
 import numpy as np
 import numpy.typing as npt
+
+from ..correspond import overlap_ratio
+from ..geometry import voxel_downsample
+from ..gtlog import GtRecord, write_gt_info, write_gt_log
+from ..io import write_points
+from .benchmark_files import information_matrix, write_overlap_log
+from .kitti import VELO_TO_CAM
+from .scan import DepthCamera, Lidar, look_at
+from .scene import indoor_scene, rotation, street_scene
+
+OVERLAP_RADIUS = 0.0375
 
 
 def _rect(rng: np.random.Generator, origin, u, v, n: int) -> np.ndarray:
@@ -74,3 +99,208 @@ def synthetic_room(
     pts = np.concatenate(parts)
     pts += rng.normal(scale=noise, size=pts.shape)
     return pts[rng.permutation(len(pts))].astype(np.float32)
+
+
+# -- indoor: 3DMatch-like fragments ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Fragment:
+    points: npt.NDArray[np.float32]  # in the camera frame of the fragment's first view
+    pose: np.ndarray  # (4, 4) camera-to-world of that view
+
+
+def _view_poses(
+    rng: np.random.Generator, free: tuple[np.ndarray, np.ndarray], count: int
+) -> list[tuple[np.ndarray, float, float]]:
+    """A random walk of (eye, yaw, pitch) through the room's free space."""
+    lo, hi = free
+    eye = rng.uniform(lo, hi)
+    heading = rng.uniform(0, 2 * np.pi)
+    out = []
+    for _ in range(count):
+        out.append((eye.copy(), heading, rng.uniform(-0.6, -0.15)))
+        step = rng.uniform(0.2, 0.9)
+        move = rng.uniform(0, 2 * np.pi)
+        eye = np.clip(
+            eye + step * np.array([np.cos(move), np.sin(move), rng.normal(0, 0.1)]), lo, hi
+        )
+        heading += rng.normal(0, 0.6)
+    return out
+
+
+def _fragment(
+    shapes: np.ndarray,
+    view: tuple[np.ndarray, float, float],
+    cam: DepthCamera,
+    frames: int,
+    grid: float,
+    rng: np.random.Generator,
+) -> Fragment:
+    eye, heading, pitch = view
+    sweep = np.linspace(-0.25, 0.25, frames) if frames > 1 else np.zeros(1)
+    world = []
+    first = None
+    for k, dyaw in enumerate(sweep):
+        a = heading + dyaw
+        d = np.array([np.cos(a) * np.cos(pitch), np.sin(a) * np.cos(pitch), np.sin(pitch)])
+        e = eye + rng.normal(0, 0.03, 3) if k else eye
+        pose = look_at(e, e + d)
+        if first is None:
+            first = pose
+        pts = cam.scan(shapes, pose, rng).astype(np.float64)
+        world.append(pts @ pose[:3, :3].T + pose[:3, 3])
+    assert first is not None
+    pts = np.concatenate(world)
+    local = (pts - first[:3, 3]) @ first[:3, :3]  # world -> first camera frame
+    local = voxel_downsample(local.astype(np.float32), grid)
+    return Fragment(points=local, pose=first)
+
+
+@dataclass
+class SynthReport:
+    out: Path
+    pairs: int = 0
+    fragments: int = 0
+    scenes: int = 0
+    seconds: float = 0.0
+    overlaps: list[float] = field(default_factory=list)
+
+    @property
+    def pairs_per_minute(self) -> float:
+        return 60.0 * self.pairs / max(self.seconds, 1e-9)
+
+
+def _relative(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
+    """gt.log matrix of (i, j): maps fragment j into fragment i's frame."""
+    return np.linalg.inv(pi) @ pj
+
+
+def synth_indoor(
+    out: str | Path,
+    pairs: int,
+    *,
+    overlap: tuple[float, float] = (0.3, 1.0),
+    seed: int = 0,
+    grid: float = 0.01,
+    fragments_per_scene: int = 8,
+    frames_per_fragment: int = 3,
+    max_pairs_per_scene: int = 10,
+    camera: DepthCamera | None = None,
+    benchmark: str = "3DMatch",
+    noise: bool = True,
+    progress: Callable[[int], None] | None = None,
+) -> SynthReport:
+    """Writes ``pairs`` fragment pairs with overlap in ``(lo, hi]`` as a 3DMatch-layout
+    benchmark under ``out``. Deterministic for a seed."""
+    lo, hi = overlap
+    if not 0 <= lo < hi <= 1:
+        raise ValueError(f"overlap band must satisfy 0 <= lo < hi <= 1, got {overlap}")
+    if pairs < 1:
+        raise ValueError(f"pairs must be >= 1, got {pairs}")
+    cam = camera or DepthCamera(noise=noise)
+    out = Path(out)
+    report = SynthReport(out=out)
+    t0 = time.perf_counter()
+    scene_idx = 0
+    while report.pairs < pairs:
+        if scene_idx > 50 + 20 * pairs:
+            raise RuntimeError(f"could not find pairs with overlap in {overlap} (band too narrow?)")
+        rng = np.random.default_rng([seed, scene_idx])
+        scene_idx += 1
+        scene = indoor_scene(rng)
+        shapes = scene.array()
+        assert scene.free is not None
+        views = _view_poses(rng, scene.free, fragments_per_scene)
+        frags = [_fragment(shapes, v, cam, frames_per_fragment, grid, rng) for v in views]
+        found = []
+        for i in range(len(frags)):
+            for j in range(i + 1, len(frags)):
+                if min(len(frags[i].points), len(frags[j].points)) < 2000:
+                    continue
+                t = _relative(frags[i].pose, frags[j].pose)
+                ov = overlap_ratio(frags[j].points, frags[i].points, t, OVERLAP_RADIUS)
+                if lo < ov <= hi:
+                    found.append((i, j, ov, t))
+        rng.shuffle(found)
+        found = sorted(found[: min(max_pairs_per_scene, pairs - report.pairs)])
+        if not found:
+            continue
+        name = f"synth-{seed}-{scene_idx - 1:04d}"
+        _write_scene(out, benchmark, name, frags, found, rng)
+        report.scenes += 1
+        report.fragments += len({k for i, j, *_ in found for k in (i, j)})
+        report.pairs += len(found)
+        report.overlaps += [ov for _, _, ov, _ in found]
+        if progress is not None:
+            progress(len(found))
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _write_scene(
+    out: Path,
+    benchmark: str,
+    name: str,
+    frags: list[Fragment],
+    found: list,
+    rng: np.random.Generator,
+) -> None:
+    frag_dir = out / name
+    gt_dir = out / benchmark / name
+    frag_dir.mkdir(parents=True, exist_ok=True)
+    gt_dir.mkdir(parents=True, exist_ok=True)
+    for k in sorted({k for i, j, *_ in found for k in (i, j)}):
+        write_points(frag_dir / f"cloud_bin_{k}.ply", frags[k].points)
+    n = len(frags)
+    logs, infos, overlaps = [], [], []
+    for i, j, ov, t in found:
+        src = frags[j].points.astype(np.float64) @ t[:3, :3].T + t[:3, 3]
+        info = information_matrix(src.astype(np.float32), frags[i].points, rng)
+        logs.append(GtRecord(i, j, n, t))
+        infos.append(GtRecord(i, j, n, info))
+        overlaps.append((i, j, ov))
+    write_gt_log(gt_dir / "gt.log", logs)
+    write_gt_info(gt_dir / "gt.info", infos)
+    write_overlap_log(gt_dir / "gt_overlap.log", overlaps)
+
+
+# -- outdoor: KITTI-like sequences --------------------------------------------------------
+
+
+def synth_outdoor(
+    out: str | Path,
+    *,
+    sequence: str = "00",
+    scans: int = 60,
+    step: float = 1.0,
+    seed: int = 0,
+    lidar: Lidar | None = None,
+) -> Path:
+    """Writes a KITTI odometry sequence: ``scans`` LiDAR scans ``step`` metres apart along a
+    street, ``sequences/<seq>/velodyne/%06d.bin`` and ``poses/<seq>.txt`` (camera-0 poses,
+    T_world<-cam0, 12 values per line, with FCGF's fixed velodyne-to-camera matrix)."""
+    rng = np.random.default_rng([seed, 1])
+    length = scans * step + 40
+    scene = street_scene(rng, length)
+    shapes = scene.array()
+    sensor = lidar or Lidar()
+    out = Path(out)
+    velo = out / "sequences" / sequence / "velodyne"
+    velo.mkdir(parents=True, exist_ok=True)
+    (out / "poses").mkdir(parents=True, exist_ok=True)
+    lines = []
+    y, heading = 0.0, 0.0
+    for k in range(scans):
+        pose_velo = np.eye(4)
+        pose_velo[:3, :3] = rotation([0, 0, 1], heading)
+        pose_velo[:3, 3] = [10.0 + k * step, y, 1.73]
+        scan = sensor.scan(shapes, pose_velo, rng)
+        scan.astype("<f4").tofile(velo / f"{k:06d}.bin")
+        # KITTI poses are camera-0 poses: T_world<-cam = T_world<-velo · T_velo<-cam.
+        pose_cam = pose_velo @ np.linalg.inv(VELO_TO_CAM)
+        lines.append(" ".join(f"{v:.9e}" for v in pose_cam[:3].ravel()))
+        y = float(np.clip(y + rng.normal(0, 0.05), -1.0, 1.0))
+        heading = float(np.clip(heading + rng.normal(0, 0.01), -0.05, 0.05))
+    (out / "poses" / f"{sequence}.txt").write_text("\n".join(lines) + "\n")
+    return out

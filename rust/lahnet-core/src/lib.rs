@@ -17,6 +17,7 @@ pub mod matching;
 pub mod plan;
 pub mod points;
 pub mod ransac;
+pub mod raycast;
 pub mod rng;
 pub mod se3;
 pub mod sfc;

@@ -6,6 +6,7 @@ mod errors;
 mod estimation;
 mod geometry;
 mod plan;
+mod synth;
 mod threads;
 
 use pyo3::prelude::*;
@@ -48,6 +49,8 @@ mod _native {
     use super::geometry::{lsh_projections, partition, random_frame, schemes, voxel_downsample};
     #[pymodule_export]
     use super::plan::geometry_plan;
+    #[pymodule_export]
+    use super::synth::raycast;
     #[pymodule_export]
     use super::{_panic_for_test, get_num_threads, set_num_threads, LahnetError};
 

@@ -4,7 +4,7 @@
 use crate::convert::{mat, vec1};
 use crate::errors::run;
 use lahnet_core::kernel_map::{Coord, KernelMap};
-use lahnet_core::plan::{plan, PlanParams, WindowSpec};
+use lahnet_core::plan::{plan, Plan, PlanParams, WindowSpec};
 use lahnet_core::{PartitionParams, Scheme};
 use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -28,19 +28,71 @@ fn coords(arr: &PyReadonlyArray2<'_, i32>) -> PyResult<Vec<Coord>> {
     Ok(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
 }
 
+/// Must run inside `run` (the library's pool): rayon's global pool does not survive fork.
 fn widen(v: &[u32]) -> Vec<i64> {
     v.par_iter().map(|&i| i as i64).collect()
 }
 
-fn kernel_dict<'py>(py: Python<'py>, m: &KernelMap) -> PyResult<Bound<'py, PyDict>> {
+/// A kernel map with numpy-ready index vectors.
+struct KernelOut {
+    kernel_size: usize,
+    input: Vec<i64>,
+    output: Vec<i64>,
+    ptr: Vec<i64>,
+    n_in: usize,
+    n_out: usize,
+}
+
+impl KernelOut {
+    fn new(m: &KernelMap) -> Self {
+        Self {
+            kernel_size: m.kernel_size,
+            input: widen(&m.input),
+            output: widen(&m.output),
+            ptr: m.ptr.iter().map(|&p| p as i64).collect(),
+            n_in: m.n_in,
+            n_out: m.n_out,
+        }
+    }
+}
+
+fn kernel_dict(py: Python<'_>, m: KernelOut) -> PyResult<Bound<'_, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("kernel_size", m.kernel_size)?;
-    d.set_item("input", vec1(py, widen(&m.input)))?;
-    d.set_item("output", vec1(py, widen(&m.output)))?;
-    d.set_item("ptr", vec1(py, m.ptr.iter().map(|&p| p as i64).collect()))?;
+    d.set_item("input", vec1(py, m.input))?;
+    d.set_item("output", vec1(py, m.output))?;
+    d.set_item("ptr", vec1(py, m.ptr))?;
     d.set_item("n_in", m.n_in)?;
     d.set_item("n_out", m.n_out)?;
     Ok(d)
+}
+
+struct PlanOut {
+    coords: Vec<Vec<i32>>,
+    parents: Vec<Vec<i64>>,
+    conv1: KernelOut,
+    sub3: Vec<KernelOut>,
+    down: Vec<KernelOut>,
+    windows: Vec<(usize, usize, Vec<i64>)>,
+}
+
+fn convert(p: Plan) -> PlanOut {
+    PlanOut {
+        coords: p
+            .coords
+            .iter()
+            .map(|c| c.iter().flatten().copied().collect())
+            .collect(),
+        parents: p.parents.iter().map(|v| widen(v)).collect(),
+        conv1: KernelOut::new(&p.conv1),
+        sub3: p.sub3.iter().map(KernelOut::new).collect(),
+        down: p.down.iter().map(KernelOut::new).collect(),
+        windows: p
+            .windows
+            .into_iter()
+            .map(|w| (w.spec.level, w.spec.size, w.index))
+            .collect(),
+    }
 }
 
 /// Builds the plan of one voxelised cloud; see `lahnet_core::plan`.
@@ -75,35 +127,35 @@ pub fn geometry_plan<'py>(
             seed,
         },
     };
-    let p = run(py, move || plan(c, &params))?;
+    let p = run(py, move || plan(c, &params).map(convert))?;
     let out = PyDict::new(py);
     let level_coords = PyList::empty(py);
-    for c in &p.coords {
-        level_coords.append(mat(py, c.iter().flatten().copied().collect(), 3)?)?;
+    for c in p.coords {
+        level_coords.append(mat(py, c, 3)?)?;
     }
     out.set_item("coords", level_coords)?;
     let parents = PyList::empty(py);
-    for v in &p.parents {
-        parents.append(vec1(py, widen(v)))?;
+    for v in p.parents {
+        parents.append(vec1(py, v))?;
     }
     out.set_item("parents", parents)?;
-    out.set_item("conv1", kernel_dict(py, &p.conv1)?)?;
+    out.set_item("conv1", kernel_dict(py, p.conv1)?)?;
     let sub3 = PyList::empty(py);
-    for m in &p.sub3 {
+    for m in p.sub3 {
         sub3.append(kernel_dict(py, m)?)?;
     }
     out.set_item("sub3", sub3)?;
     let down = PyList::empty(py);
-    for m in &p.down {
+    for m in p.down {
         down.append(kernel_dict(py, m)?)?;
     }
     out.set_item("down", down)?;
     let wins = PyList::empty(py);
-    for w in p.windows {
+    for (level, size, index) in p.windows {
         let d = PyDict::new(py);
-        d.set_item("level", w.spec.level)?;
-        d.set_item("size", w.spec.size)?;
-        d.set_item("index", mat(py, w.index, w.spec.size)?)?;
+        d.set_item("level", level)?;
+        d.set_item("size", size)?;
+        d.set_item("index", mat(py, index, size)?)?;
         wins.append(d)?;
     }
     out.set_item("windows", wins)?;
