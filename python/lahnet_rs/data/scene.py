@@ -121,7 +121,7 @@ def _shelf(s: Scene, rng: np.random.Generator, xy: np.ndarray, angle: float) -> 
     for z in np.linspace(0.05, ht, int(rng.integers(3, 6))):
         c = np.array([xy[0], xy[1], z])
         s.add(CUBE, [wd / 2, dp / 2, 0.012], c, r)
-        boards.append([*c, 0, 0, 0.012])
+        boards.append(c + np.array([0, 0, 0.012]))
     return boards
 
 
@@ -140,15 +140,20 @@ def _clutter(s: Scene, rng: np.random.Generator, base: np.ndarray) -> None:
     size = rng.uniform(0.05, 0.2)
     if kind == 0:  # tilted box: books, packages
         half = rng.uniform(0.3, 1.0, 3) * size
-        s.add(CUBE, half, [*base, 0, 0, half.min()], random_rotation(rng))
+        s.add(CUBE, half, base + np.array([0, 0, half.min()]), random_rotation(rng))
     elif kind == 1:  # bottle, mug, can (upright or lying)
         rot = np.eye(3) if rng.random() < 0.7 else random_rotation(rng)
-        s.add(CYLINDER, [size * 0.35, size * 0.35, size * 0.6], [*base, 0, 0, size * 0.6], rot)
+        s.add(
+            CYLINDER,
+            [size * 0.35, size * 0.35, size * 0.6],
+            base + np.array([0, 0, size * 0.6]),
+            rot,
+        )
     elif kind == 2:  # ball, fruit
-        s.add(SPHERE, [size * 0.5] * 3, [*base, 0, 0, size * 0.5])
+        s.add(SPHERE, [size * 0.5] * 3, base + np.array([0, 0, size * 0.5]))
     elif kind == 3:  # ellipsoid: cushion, bag
         half = rng.uniform(0.3, 1.0, 3) * size
-        s.add(SPHERE, half, [*base, 0, 0, half[2]], random_rotation(rng))
+        s.add(SPHERE, half, base + np.array([0, 0, half[2]]), random_rotation(rng))
     else:
         _blob(s, rng, base, size)
 
