@@ -295,3 +295,12 @@ def test_synth_cli(tmp_path: Path, capsys) -> None:
     assert main(["synth", "--out", str(tmp_path / "k"), "--mode", "outdoor", "--scans", "3"]) == 0
     assert len(list((tmp_path / "k" / "sequences" / "00" / "velodyne").glob("*.bin"))) == 3
     assert main(["synth", "--out", str(tmp_path / "x"), "--overlap", "0.9-0.2"]) == 2
+
+
+def test_registration_overlay_png(tmp_path: Path, rng) -> None:
+    pytest.importorskip("matplotlib")
+    from lahnet_rs.plots import registration_overlay
+
+    pts = rng.normal(size=(500, 3))
+    out = registration_overlay(pts, pts + 1, np.eye(4), tmp_path / "o.png", title="t")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
