@@ -93,6 +93,15 @@ def synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_command(args: argparse.Namespace) -> int:
+    """Train a model; see lahnet_rs.train."""
+    from .train import config_from_args, train
+
+    path = train(config_from_args(args), resume=args.resume)
+    print(f"exported {path}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lahnet", description=__doc__)
     parser.add_argument("--version", action="version", version=f"lahnet {__version__}")
@@ -125,6 +134,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scans", type=int, default=60, help="LiDAR scans, outdoor")
     p.add_argument("--sequence", default="00", help="KITTI sequence name, outdoor")
     p.set_defaults(func=synth)
+    from .train import add_arguments
+
+    p = sub.add_parser("train", help="train LAHNet (FCGF's recipe); see configs/*.yaml")
+    add_arguments(p)
+    p.set_defaults(func=train_command)
     return parser
 
 

@@ -14,6 +14,7 @@ from ..correspond import radius_pairs
 from ..geometry import voxelize
 from ..io import read_points
 from ..model.plan import GeometryPlan
+from .selfsup import ScanCrop, load_crop_pair
 from .training import TrainingPair
 
 
@@ -39,13 +40,15 @@ class PairSample:
 
 
 class PairDataset(torch.utils.data.Dataset):
-    """Training pairs -> :class:`PairSample`. ``plan`` builds a geometry plan from voxel
-    coordinates (``model.plan``). Each item's augmentation comes from ``(seed, epoch, index)``
-    so runs repeat exactly whatever the worker count; call :meth:`set_epoch` per epoch."""
+    """Training pairs (labelled, or crops of unlabelled scans) -> :class:`PairSample`.
+
+    ``plan`` builds a geometry plan from voxel coordinates (``model.plan``). Each item's
+    augmentation comes from ``(seed, epoch, index)``, so runs repeat exactly whatever the
+    worker count; call :meth:`set_epoch` per epoch."""
 
     def __init__(
         self,
-        pairs: Sequence[TrainingPair],
+        pairs: Sequence[TrainingPair | ScanCrop],
         plan: Callable[[np.ndarray], GeometryPlan],
         *,
         voxel_size: float = 0.025,
@@ -79,7 +82,12 @@ class PairDataset(torch.utils.data.Dataset):
     def __getitem__(self, k: int) -> PairSample:
         p = self.pairs[k]
         rng = np.random.default_rng([self.seed, self.epoch, k])
-        src, tgt = self.loader(p.source), self.loader(p.target)
+        if isinstance(p, ScanCrop):
+            src, tgt = load_crop_pair(p, rng)
+            gt = np.eye(4)
+        else:
+            src, tgt = self.loader(p.source), self.loader(p.target)
+            gt = p.transform
         r0, r1 = random_rotation(rng, self.rotation), random_rotation(rng, self.rotation)
         c0, c1 = src.mean(axis=0), tgt.mean(axis=0)
         a0, a1 = np.eye(4), np.eye(4)  # x' = R (x - c)
@@ -87,7 +95,7 @@ class PairDataset(torch.utils.data.Dataset):
         a1[:3, :3], a1[:3, 3] = r1, -r1 @ c1
         s, sp = self._prepare(src, r0)
         t, tp = self._prepare(tgt, r1)
-        transform = a1 @ p.transform @ np.linalg.inv(a0)
+        transform = a1 @ gt @ np.linalg.inv(a0)
         pos = radius_pairs(s, t, self.radius, transform)
         return PairSample(s, t, sp, tp, pos, transform)
 

@@ -62,13 +62,16 @@ class FeedForward(nn.Sequential):
         )
 
 
-def cross_windows(windows: BatchWindows, cwn: int, seed: int | None) -> torch.Tensor:
+Seeds = int | Sequence[int] | None
+
+
+def cross_windows(windows: BatchWindows, cwn: int, seed: Seeds) -> torch.Tensor:
     """For every window, ``cwn`` distinct other windows of the same cloud, uniformly at
     random (-1 where the cloud has fewer): (W, cwn) int64 on the CPU.
 
-    With a ``seed`` (evaluation), each cloud's choice comes from a generator seeded with it:
-    fixed, and the same whatever the cloud's place in the batch. Without (training), from
-    torch's global generator."""
+    With a ``seed`` (one for all clouds, or one per cloud), each cloud's choice comes from a
+    generator seeded with it, so it does not depend on the cloud's place in the batch or on
+    which process holds it. Without, from torch's global generator."""
     out = torch.full((windows.index.shape[0], cwn), -1, dtype=torch.long)
     p = windows.ptr
     for b in range(len(p) - 1):
@@ -76,7 +79,8 @@ def cross_windows(windows: BatchWindows, cwn: int, seed: int | None) -> torch.Te
         take = min(cwn, n - 1)
         if take <= 0:
             continue
-        gen = torch.Generator().manual_seed(seed) if seed is not None else None
+        s = seed if seed is None or isinstance(seed, int) else seed[b]
+        gen = torch.Generator().manual_seed(s) if s is not None else None
         scores = torch.rand(n, n, generator=gen)
         scores.fill_diagonal_(-1.0)  # never the window itself
         out[p[b] : p[b + 1], :take] = scores.topk(take, dim=1).indices + p[b]
@@ -129,7 +133,7 @@ class GroupTransformer(nn.Module):
         centroid = (pts * mask).sum(1, keepdim=True) / mask.sum(1, keepdim=True)
         return (pts - centroid) * mask / PE_SCALE
 
-    def forward(self, x: torch.Tensor, plan: BatchPlan, seed: int | None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, plan: BatchPlan, seed: Seeds) -> torch.Tensor:
         windows = plan.windows[self.key]
         xw = gather_windows(x, windows)  # (W, M, C)
         t = self.norm1(xw)

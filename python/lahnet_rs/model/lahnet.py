@@ -163,12 +163,21 @@ class LAHNet(nn.Module):
         # the trainer); evaluation seeds each cloud's draw with the config seed: fixed choices.
         return None if self.training else self.config.seed
 
-    def forward_batch(self, plan: BatchPlan, pairs: Sequence[tuple[int, int]] = ()) -> torch.Tensor:
+    def forward_batch(
+        self,
+        plan: BatchPlan,
+        pairs: Sequence[tuple[int, int]] = (),
+        seeds: Sequence[int] | None = None,
+    ) -> torch.Tensor:
         """Features (N_0, out) of every voxel of a batched plan; ``pairs`` lists the
-        (source, target) cloud indices the Interaction Transformer connects."""
+        (source, target) cloud indices the Interaction Transformer connects; ``seeds`` (one
+        per cloud) fix the cross-window draws in training (the trainer derives them from its
+        step, so runs split across processes draw what one process would)."""
         if self.it is not None and not pairs:
             raise ValueError("the Interaction Transformer needs pairs of clouds")
-        seed = self._cross_window_seed()
+        if seeds is not None and len(seeds) != plan.num_clouds:
+            raise ValueError(f"need one seed per cloud ({plan.num_clouds}), got {len(seeds)}")
+        seed = self._cross_window_seed() if seeds is None else list(seeds)
         by_level: dict[int, list[GroupTransformer]] = {}
         for gt in self.gt:
             by_level.setdefault(gt.level, []).append(gt)
@@ -186,7 +195,9 @@ class LAHNet(nn.Module):
         self,
         source: GeometryPlan | Sequence[GeometryPlan],
         target: GeometryPlan | Sequence[GeometryPlan],
+        seeds: Sequence[int] | None = None,
     ) -> tuple[Any, Any]:
+        """``seeds``: one per pair (training); cloud seeds are derived from them."""
         single = isinstance(source, GeometryPlan)
         src = [source] if single else list(source)
         tgt = [target] if isinstance(target, GeometryPlan) else list(target)
@@ -194,7 +205,13 @@ class LAHNet(nn.Module):
             raise ValueError(f"need as many sources as targets, got {len(src)} and {len(tgt)}")
         b = len(src)
         batch = collate_plans(src + tgt, self.device)
-        feats = batch.split(self.forward_batch(batch, [(i, b + i) for i in range(b)]))
+        cloud_seeds = None
+        if seeds is not None:
+            if len(seeds) != b:
+                raise ValueError(f"need one seed per pair ({b}), got {len(seeds)}")
+            cloud_seeds = [2 * int(s) for s in seeds] + [2 * int(s) + 1 for s in seeds]
+        pairs = [(i, b + i) for i in range(b)]
+        feats = batch.split(self.forward_batch(batch, pairs, cloud_seeds))
         fp, fq = feats[:b], feats[b:]
         return (fp[0], fq[0]) if single else (fp, fq)
 

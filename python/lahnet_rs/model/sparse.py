@@ -85,6 +85,15 @@ def sparse_conv(
     if feats.shape[0] != n_in:
         raise ValueError(f"features have {feats.shape[0]} rows, the map expects {n_in}")
     identity = kmap.volume // 2 if kmap.submanifold and not transpose else -1
+    kind = feats.device.type
+    if torch.is_autocast_enabled(kind):
+        # Mixed precision: run the whole gather-matmul-scatter in the autocast dtype (the
+        # Function's own ops run with autocast off, so index_add_ sees matching dtypes).
+        dt = torch.get_autocast_dtype(kind)
+        with torch.autocast(kind, enabled=False):
+            return _SparseConv.apply(
+                feats.to(dt), weight.to(dt), src, dst, kmap.ptr, n_out, identity
+            )
     return _SparseConv.apply(feats, weight, src, dst, kmap.ptr, n_out, identity)
 
 
@@ -121,7 +130,41 @@ class SparseConv(nn.Module):
         return f"{cin}, {cout}, kernel_size={self.kernel_size}{kind}"
 
 
+class VoxelBatchNorm(nn.BatchNorm1d):
+    """Batch norm over active voxels: BatchNorm1d on the (N, C) feature matrix. Under
+    torch.distributed with several processes, training statistics are all-reduced across
+    them (differentiably), so a distributed batch normalises exactly like the combined batch
+    on one process; torch's SyncBatchNorm would do this but refuses CPU tensors."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        import torch.distributed as dist
+
+        if not (
+            self.training
+            and dist.is_available()
+            and dist.is_initialized()
+            and dist.get_world_size() > 1
+        ):
+            return super().forward(x)
+        from torch.distributed.nn.functional import all_reduce
+
+        c = x.shape[1]
+        local = torch.cat([x.sum(0), (x * x).sum(0), x.new_tensor([float(x.shape[0])])])
+        total = all_reduce(local)
+        n = total[-1]
+        mean = total[:c] / n
+        var = (total[c : 2 * c] / n - mean * mean).clamp(min=0)
+        if self.track_running_stats and self.running_mean is not None:
+            with torch.no_grad():
+                m = self.momentum if self.momentum is not None else 0.1
+                unbiased = var * n / (n - 1).clamp(min=1)
+                self.running_mean.mul_(1 - m).add_(m * mean.to(self.running_mean.dtype))
+                self.running_var.mul_(1 - m).add_(m * unbiased.to(self.running_var.dtype))
+                self.num_batches_tracked += 1
+        y = (x - mean) * torch.rsqrt(var + self.eps)
+        return y * self.weight + self.bias if self.affine else y
+
+
 def batch_norm(channels: int, momentum: float = 0.05) -> nn.BatchNorm1d:
-    """Batch norm over active voxels: a plain BatchNorm1d on the (N, C) feature matrix
-    (FCGF's bn_momentum 0.05)."""
-    return nn.BatchNorm1d(channels, momentum=momentum)
+    """Batch norm over active voxels (FCGF's bn_momentum 0.05)."""
+    return VoxelBatchNorm(channels, momentum=momentum)

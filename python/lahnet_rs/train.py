@@ -1,0 +1,585 @@
+"""Training (FCGF's recipe, reference/protocols.md §4): ``lahnet train --config FILE`` or, for
+several processes, ``torchrun --nproc_per_node N -m lahnet_rs.train --config FILE``.
+
+SGD (lr 0.1, momentum 0.8, weight decay 1e-4), ExponentialLR gamma 0.99 per epoch, batches
+of pairs, each cloud rotated by up to ±180°, the hardest-contrastive loss per pair.
+Validation FMR each epoch (5000 sampled points, tau1 0.1 m, tau2 5 %); the best epoch by FMR
+is exported as ``OUT/model.safetensors`` + ``OUT/model.json``.
+
+Reproducible and resumable: every random choice of a step (sample order, augmentation, loss
+sampling, cross windows) comes from ``(seed, epoch, step)``, and checkpoints (written
+atomically: write, then rename) hold weights, optimiser momentum, scheduler and progress,
+so ``--resume`` continues bit for bit where a run stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .correspond import mutual_matches
+from .data.collate import PairDataset, PairSample, collate_pairs
+from .data.selfsup import ScanCrop, scan_crops
+from .data.threedmatch import ThreeDMatchBenchmark
+from .data.training import TrainingPair, benchmark_pairs, fcgf_pairs
+from .geometry import voxelize
+from .loss import hardest_contrastive
+from .model import LAHNet, LAHNetConfig
+
+CHECKPOINT = "checkpoint.safetensors"
+BEST = "best.safetensors"
+
+
+@dataclass
+class TrainConfig:
+    data: list[str] = field(default_factory=list)
+    data_format: str = "benchmark"  # benchmark (3DMatch layout) | fcgf | kitti
+    kitti_train: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
+    benchmark: str = "3DMatch"
+    val: str | None = None
+    val_pairs: int = 50
+    self_supervised: list[str] = field(default_factory=list)
+    self_supervised_overlap: tuple[float, float] = (0.3, 0.7)
+    out: str = "runs/lahnet"
+    epochs: int = 100
+    batch_size: int = 4
+    lr: float = 0.1
+    momentum: float = 0.8
+    weight_decay: float = 1e-4
+    gamma: float = 0.99
+    voxel_size: float = 0.025
+    rotation_deg: float = 180.0
+    positive_radius: float = 1.5
+    num_pos: int = 1024
+    num_neg: int = 256
+    pos_margin: float = 0.1
+    neg_margin: float = 1.4
+    val_points: int = 5000
+    tau1: float = 0.1
+    tau2: float = 0.05
+    workers: int = 0
+    seed: int = 0
+    amp: str = "none"  # none | bf16 | fp16 (autocast)
+    device: str | None = None
+    checkpoint_every: int = 0  # steps; 0 = at the end of every epoch only
+    max_steps_per_epoch: int = 0  # 0 = the whole epoch
+    progress: bool = True
+    model: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown training config keys: {sorted(unknown)}")
+        cfg = cls(**d)
+        for name in ("data", "self_supervised"):
+            v = getattr(cfg, name)
+            setattr(cfg, name, [v] if isinstance(v, str) else list(v))
+        cfg.self_supervised_overlap = tuple(cfg.self_supervised_overlap)  # type: ignore[assignment]
+        if cfg.amp not in ("none", "bf16", "fp16"):
+            raise ValueError(f"amp must be none, bf16 or fp16, got {cfg.amp!r}")
+        if cfg.data_format not in ("benchmark", "fcgf", "kitti"):
+            raise ValueError(
+                f"data_format must be benchmark, fcgf or kitti, got {cfg.data_format!r}"
+            )
+        return cfg
+
+
+def load_config(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        d = yaml.safe_load(text)
+    else:
+        d = json.loads(text)
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: a training config must be a mapping")
+    return d
+
+
+# -- distributed --------------------------------------------------------------------------
+
+
+def _dist() -> tuple[int, int]:
+    """(rank, world size), initialising torch.distributed under torchrun."""
+    import torch.distributed as dist
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+# -- data ---------------------------------------------------------------------------------
+
+
+def training_pairs(cfg: TrainConfig) -> list[TrainingPair | ScanCrop]:
+    pairs: list[TrainingPair | ScanCrop] = []
+    for d in cfg.data:
+        if cfg.data_format == "fcgf":
+            pairs += fcgf_pairs(d)
+        elif cfg.data_format == "kitti":
+            pairs += kitti_training_pairs(d, cfg.kitti_train)
+        else:
+            pairs += benchmark_pairs(ThreeDMatchBenchmark(d, cfg.benchmark))
+    for d in cfg.self_supervised:
+        pairs += scan_crops(d, overlap=cfg.self_supervised_overlap)
+    if not pairs:
+        raise ValueError("no training data: give --data DIR and/or --self-supervised DIR")
+    return pairs
+
+
+def kitti_training_pairs(root: str, sequences: Sequence[int]) -> list[TrainingPair]:
+    """FCGF's KITTI pairs with ICP-refined ground truth (computed once, cached on disk)."""
+    from .data.kitti import KITTIOdometry
+
+    data = KITTIOdometry(root, sequences)
+    out = []
+    for seq, t0, t1 in data.pairs:
+        name = f"{seq:02d}" if (Path(root) / "sequences" / f"{seq:02d}").is_dir() else str(seq)
+        velo = Path(root) / "sequences" / name / "velodyne"
+        out.append(
+            TrainingPair(
+                velo / f"{t0:06d}.bin",
+                velo / f"{t1:06d}.bin",
+                data.ground_truth(seq, t0, t1),
+                None,
+                name,
+            )
+        )
+    return out
+
+
+def _batches(n: int, cfg: TrainConfig, epoch: int, rank: int, world: int) -> list[list[int]]:
+    """This rank's share of every batch of the epoch (each global batch split across ranks)."""
+    order = np.random.default_rng([cfg.seed, epoch, 7]).permutation(n)
+    size = cfg.batch_size
+    out = []
+    for b in range(n // size):
+        chunk = order[b * size : (b + 1) * size]
+        out.append([int(i) for i in chunk[rank::world]])
+    return out
+
+
+# -- checkpoints --------------------------------------------------------------------------
+
+
+def _write_atomic(path: Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+    from safetensors.torch import save_file
+
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(
+        {k: v.detach().cpu().contiguous() for k, v in tensors.items()},
+        str(tmp),
+        metadata={"state": json.dumps(meta)},
+    )
+    os.replace(tmp, path)
+
+
+def save_checkpoint(
+    path: Path, model: LAHNet, opt: torch.optim.Optimizer, sched: Any, state: dict[str, Any]
+) -> None:
+    tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
+    params = [p for g in opt.param_groups for p in g["params"]]
+    for i, p in enumerate(params):
+        buf = opt.state.get(p, {}).get("momentum_buffer")
+        if buf is not None:
+            tensors[f"optim.{i}"] = buf
+    meta = {**state, "scheduler": sched.state_dict(), "model_config": asdict(model.config)}
+    _write_atomic(path, tensors, meta)
+
+
+def load_checkpoint(
+    path: Path, model: LAHNet, opt: torch.optim.Optimizer, sched: Any
+) -> dict[str, Any]:
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = json.loads(f.metadata()["state"])
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except Exception as e:  # corrupt or foreign file
+        raise ValueError(f"cannot read checkpoint {path}: {e}") from None
+    dev = next(model.parameters()).device
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    params = [p for g in opt.param_groups for p in g["params"]]
+    for i, p in enumerate(params):
+        if f"optim.{i}" in tensors:
+            opt.state[p]["momentum_buffer"] = tensors[f"optim.{i}"].to(dev)
+    sched.load_state_dict(meta.pop("scheduler"))
+    for g, lr in zip(opt.param_groups, sched.get_last_lr(), strict=True):
+        g["lr"] = lr
+    return meta
+
+
+# -- validation ---------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def validation_fmr(
+    model: LAHNet, bench: ThreeDMatchBenchmark, cfg: TrainConfig, device: torch.device
+) -> tuple[float, float]:
+    """(FMR, mean inlier ratio) over the first ``val_pairs`` pairs: ``val_points`` random
+    source voxels, their nearest target feature (non-mutual, as FCGF), inliers within tau1
+    under the ground truth, FMR = share of pairs with IR > tau2."""
+    was = model.training
+    model.eval()
+    irs = []
+    try:
+        for k in range(min(cfg.val_pairs, len(bench))):
+            p = bench[k]
+            plans, pts = [], []
+            for cloud in (p.source, p.target):
+                coords, idx = voxelize(cloud, cfg.voxel_size)
+                plans.append(model.plan(coords))
+                pts.append(cloud[idx])
+            fp, fq = model(plans[0], plans[1])
+            fp, fq = fp.float().cpu().numpy(), fq.float().cpu().numpy()
+            rng = np.random.default_rng([cfg.seed, k])
+            sel = rng.choice(len(fp), min(len(fp), cfg.val_points), replace=False)
+            nn = mutual_matches(fp[sel], fq, mutual=False)
+            src = pts[0][sel[nn[:, 0]]] @ p.transform[:3, :3].T + p.transform[:3, 3]
+            d = np.linalg.norm(src - pts[1][nn[:, 1]], axis=1)
+            irs.append(float((d < cfg.tau1).mean()))
+    finally:
+        model.train(was)
+    return float(np.mean(np.array(irs) > cfg.tau2)), float(np.mean(irs))
+
+
+# -- training -----------------------------------------------------------------------------
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.rank, self.world = _dist()
+        if cfg.batch_size % self.world:
+            raise ValueError(
+                f"batch_size {cfg.batch_size} must be a multiple of the {self.world} processes"
+            )
+        if cfg.device:
+            self.device = torch.device(cfg.device)
+        elif torch.cuda.is_available():
+            self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        else:
+            self.device = torch.device("cpu")
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(cfg.seed)  # initial weights: the same on every rank
+        mcfg = {"seed": cfg.seed, **cfg.model}
+        self.model = LAHNet(LAHNetConfig.from_dict(mcfg)).to(self.device)
+        self.net: torch.nn.Module = self.model
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            ids = [self.device.index] if self.device.type == "cuda" else None
+            self.net = DistributedDataParallel(self.model, device_ids=ids)
+        self.opt = torch.optim.SGD(
+            self.model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
+        )
+        self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, gamma=cfg.gamma)
+        self.dataset = PairDataset(
+            training_pairs(cfg),
+            self.model.plan,
+            voxel_size=cfg.voxel_size,
+            rotation=math.radians(cfg.rotation_deg),
+            positive_radius=cfg.positive_radius,
+            seed=cfg.seed,
+        )
+        self.val = ThreeDMatchBenchmark(cfg.val, cfg.benchmark) if cfg.val else None
+        self.state: dict[str, Any] = {"epoch": 0, "step": 0, "best_fmr": -1.0, "history": []}
+        self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.amp == "fp16")
+
+    # one optimisation step over this rank's share of a batch
+    def step(self, samples: list[PairSample], epoch: int, step: int) -> dict[str, float]:
+        cfg = self.cfg
+        # Pair k of this rank is pair rank + k * world of the global batch: seeding by that
+        # index makes a distributed step draw exactly what one process would.
+        index = [self.rank + k * self.world for k in range(len(samples))]
+        seeds = [
+            int(np.random.default_rng([cfg.seed, epoch, step, i, 1]).integers(2**31)) for i in index
+        ]
+        self.opt.zero_grad(set_to_none=True)
+        dtype = {"bf16": torch.bfloat16, "fp16": torch.float16}.get(cfg.amp)
+        with torch.autocast(self.device.type, dtype=dtype, enabled=dtype is not None):
+            fp, fq = self.net(
+                [s.source_plan for s in samples], [s.target_plan for s in samples], seeds
+            )
+        terms = []
+        for k, s in enumerate(samples):
+            rng = np.random.default_rng([cfg.seed, epoch, step, index[k]])
+            terms.append(
+                hardest_contrastive(
+                    fp[k].float(),
+                    fq[k].float(),
+                    s.positives,
+                    rng,
+                    num_pos=cfg.num_pos,
+                    num_neg=cfg.num_neg,
+                    pos_margin=cfg.pos_margin,
+                    neg_margin=cfg.neg_margin,
+                )
+            )
+        loss = torch.stack([t.loss for t in terms]).mean()
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.opt)
+        self.scaler.update()
+        out = torch.stack(
+            [
+                loss.detach(),
+                torch.stack([t.pos for t in terms]).mean().detach(),
+                torch.stack([t.neg for t in terms]).mean().detach(),
+            ]
+        )
+        if self.world > 1:
+            import torch.distributed as dist
+
+            dist.all_reduce(out)
+            out /= self.world
+        return {"loss": float(out[0]), "pos": float(out[1]), "neg": float(out[2])}
+
+    def _loader(self, batches: list[list[int]]) -> Any:
+        return torch.utils.data.DataLoader(
+            self.dataset,
+            batch_sampler=batches,
+            num_workers=self.cfg.workers,
+            collate_fn=collate_pairs,
+            persistent_workers=False,
+        )
+
+    def _log(self, row: dict[str, Any]) -> None:
+        if self.rank:
+            return
+        path = self.out / "metrics.csv"
+        cols = [
+            "epoch",
+            "step",
+            "loss",
+            "pos",
+            "neg",
+            "lr",
+            "pairs_per_s",
+            "val_fmr",
+            "val_ir",
+            "time",
+        ]
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            if new:
+                w.writeheader()
+            w.writerow({c: row.get(c, "") for c in cols})
+        if self._tb is not None:
+            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "lr"):
+                if k in row:
+                    self._tb.add_scalar(k, row[k], row["step"])
+
+    def _save(self, name: str) -> None:
+        if self.rank == 0:
+            save_checkpoint(self.out / name, self.model, self.opt, self.sched, self.state)
+
+    def resume(self) -> bool:
+        path = self.out / CHECKPOINT
+        if not path.is_file():
+            return False
+        self.state = load_checkpoint(path, self.model, self.opt, self.sched)
+        self.state.pop("model_config", None)
+        return True
+
+    def fit(self) -> Path:
+        cfg = self.cfg
+        self._tb = None
+        if self.rank == 0:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+
+                self._tb = SummaryWriter(str(self.out / "tb"))
+            except ImportError:
+                pass
+        bar_cls = _progress_bar(cfg.progress and self.rank == 0)
+        while self.state["epoch"] < cfg.epochs:
+            epoch = self.state["epoch"]
+            self.dataset.set_epoch(epoch)
+            batches = _batches(len(self.dataset), cfg, epoch, self.rank, self.world)
+            if cfg.max_steps_per_epoch:
+                batches = batches[: cfg.max_steps_per_epoch]
+            done = self.state["step"]
+            self.model.train()
+            bar = bar_cls(total=len(batches), initial=done, desc=f"epoch {epoch + 1}/{cfg.epochs}")
+            t0 = time.perf_counter()
+            for k, samples in enumerate(self._loader(batches[done:]), start=done):
+                m = self.step(samples, epoch, k)
+                self.state["step"] = k + 1
+                rate = cfg.batch_size * (k + 1 - done) / (time.perf_counter() - t0)
+                bar.update(1)
+                bar.set_postfix(loss=f"{m['loss']:.3f}", pairs_s=f"{rate:.2f}")
+                self._log(
+                    {
+                        "epoch": epoch,
+                        "step": self._global_step(epoch, k),
+                        "lr": self.sched.get_last_lr()[0],
+                        "pairs_per_s": rate,
+                        "time": time.time(),
+                        **m,
+                    }
+                )
+                if cfg.checkpoint_every and (k + 1) % cfg.checkpoint_every == 0:
+                    self._save(CHECKPOINT)
+            bar.close()
+            self.sched.step()
+            self.state.update(epoch=epoch + 1, step=0)
+            if self.val is not None and self.rank == 0:
+                fmr, ir = validation_fmr(self.model, self.val, cfg, self.device)
+                self.state["history"].append({"epoch": epoch + 1, "val_fmr": fmr, "val_ir": ir})
+                self._log(
+                    {
+                        "epoch": epoch + 1,
+                        "step": self._global_step(epoch + 1, 0),
+                        "val_fmr": fmr,
+                        "val_ir": ir,
+                        "time": time.time(),
+                    }
+                )
+                if fmr > self.state["best_fmr"]:
+                    self.state["best_fmr"] = fmr
+                    self._save(BEST)
+            self._save(CHECKPOINT)
+        return self.export()
+
+    def _global_step(self, epoch: int, k: int) -> int:
+        per = len(self.dataset) // self.cfg.batch_size
+        if self.cfg.max_steps_per_epoch:
+            per = min(per, self.cfg.max_steps_per_epoch)
+        return epoch * per + k
+
+    def export(self) -> Path:
+        """``OUT/model.safetensors`` + ``OUT/model.json``: the best validated weights (the last
+        ones without validation)."""
+        path = self.out / "model.safetensors"
+        if self.rank:
+            return path
+        best = self.out / BEST
+        model = self.model
+        if best.is_file():
+            from safetensors.torch import load_file
+
+            model = LAHNet(self.model.config)
+            state = load_file(str(best))
+            model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
+        return model.save(self.out / "model")
+
+
+def _progress_bar(enabled: bool) -> Any:
+    if enabled:
+        try:
+            from tqdm import tqdm
+
+            return lambda **kw: tqdm(file=sys.stderr, dynamic_ncols=True, **kw)
+        except ImportError:
+            pass
+
+    class _Null:
+        def __init__(self, **_: Any) -> None: ...
+        def update(self, _: int) -> None: ...
+        def set_postfix(self, **_: Any) -> None: ...
+        def close(self) -> None: ...
+
+    return _Null
+
+
+def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
+    """Trains and exports; returns the path of the exported weights."""
+    trainer = Trainer(cfg)
+    if resume:
+        trainer.resume()
+    return trainer.fit()
+
+
+# -- command line -------------------------------------------------------------------------
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", help="YAML or JSON training config")
+    p.add_argument("--data", action="append", help="training data folder (repeatable)")
+    p.add_argument("--val", help="validation benchmark folder (3DMatch layout)")
+    p.add_argument(
+        "--self-supervised",
+        action="append",
+        dest="self_supervised",
+        help="folder of unlabelled scans to make crop pairs from (repeatable)",
+    )
+    p.add_argument("--epochs", type=int)
+    p.add_argument("--batch-size", type=int, dest="batch_size")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--out", help="output folder (checkpoints, metrics.csv, model.*)")
+    p.add_argument("--amp", choices=("none", "bf16", "fp16"))
+    p.add_argument("--device")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config key (JSON value), e.g. --set lr=0.05",
+    )
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    d: dict[str, Any] = load_config(args.config) if args.config else {}
+    for key in (
+        "data",
+        "val",
+        "self_supervised",
+        "epochs",
+        "batch_size",
+        "workers",
+        "out",
+        "amp",
+        "device",
+        "seed",
+    ):
+        v = getattr(args, key, None)
+        if v is not None:
+            d[key] = v
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            d[key] = json.loads(value)
+        except json.JSONDecodeError:
+            d[key] = value
+    return TrainConfig.from_dict(d)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m lahnet_rs.train", description=__doc__)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    path = train(config_from_args(args), resume=args.resume)
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"exported {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

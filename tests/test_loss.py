@@ -1,0 +1,70 @@
+"""The hardest-contrastive loss against an explicit, slow reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from lahnet_rs.loss import hardest_contrastive
+
+
+def reference(f0, f1, positives, rng, num_pos, num_neg):
+    """Loops over sampled positives, written from FCGF's description."""
+    n0, n1 = len(f0), len(f1)
+    sel0 = rng.choice(n0, min(n0, num_neg), replace=False)
+    sel1 = rng.choice(n1, min(n1, num_neg), replace=False)
+    pos = positives
+    if len(pos) > num_pos:
+        pos = pos[rng.choice(len(pos), num_pos, replace=False)]
+    pos_set = {tuple(p) for p in positives.tolist()}
+    pos_terms, neg0, neg1 = [], [], []
+    for a, b in pos.tolist():
+        d = float(((f0[a] - f1[b]) ** 2).sum())
+        pos_terms.append(max(d - 0.1, 0.0))
+        dists = [math.sqrt(float(((f0[a] - f1[k]) ** 2).sum()) + 1e-7) for k in sel1]
+        k = int(np.argmin(dists))
+        if (a, int(sel1[k])) not in pos_set:
+            neg0.append(max(1.4 - dists[k], 0.0) ** 2)
+        dists = [math.sqrt(float(((f1[b] - f0[k]) ** 2).sum()) + 1e-7) for k in sel0]
+        k = int(np.argmin(dists))
+        if (int(sel0[k]), b) not in pos_set:
+            neg1.append(max(1.4 - dists[k], 0.0) ** 2)
+    mean = lambda v: sum(v) / len(v) if v else 0.0  # noqa: E731
+    p = mean(pos_terms)
+    n = (mean(neg0) + mean(neg1)) / 2
+    return p + n, p, n
+
+
+@pytest.mark.parametrize("num_pos", [5, 1000])
+def test_matches_reference(num_pos: int) -> None:
+    g = np.random.default_rng(0)
+    f0 = torch.nn.functional.normalize(torch.randn(40, 8, dtype=torch.float64), dim=1)
+    f1 = torch.nn.functional.normalize(torch.randn(30, 8, dtype=torch.float64), dim=1)
+    # Positives including near-duplicates, so that some hardest negatives are masked.
+    positives = np.stack([g.integers(0, 40, 25), g.integers(0, 30, 25)], 1)
+    f1[positives[:5, 1]] = f0[positives[:5, 0]] + 0.01
+    got = hardest_contrastive(
+        f0, f1, positives, np.random.default_rng(7), num_pos=num_pos, num_neg=12
+    )
+    want = reference(f0.numpy(), f1.numpy(), positives, np.random.default_rng(7), num_pos, 12)
+    assert float(got.loss) == pytest.approx(want[0], rel=1e-9)
+    assert float(got.pos) == pytest.approx(want[1], rel=1e-9)
+    assert float(got.neg) == pytest.approx(want[2], rel=1e-9)
+
+
+def test_gradients_and_perfect_features() -> None:
+    f = torch.nn.functional.normalize(torch.randn(50, 16), dim=1)
+    positives = np.stack([np.arange(50), np.arange(50)], 1)
+    # Identical features for positives: no positive loss; far negatives: no negative loss.
+    eye = torch.eye(50, 16).repeat(1, 1)
+    t = hardest_contrastive(eye, eye.clone(), positives[:16], np.random.default_rng(0))
+    assert float(t.pos) == 0.0 and float(t.neg) == 0.0
+    x = f.clone().requires_grad_()
+    y = f.flip(0).clone().requires_grad_()
+    hardest_contrastive(x, y, positives, np.random.default_rng(0)).loss.backward()
+    assert x.grad is not None and x.grad.abs().sum() > 0 and y.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="no positive"):
+        hardest_contrastive(x, y, np.zeros((0, 2), np.int64), np.random.default_rng(0))

@@ -1,0 +1,222 @@
+"""Training: resume bit for bit, distributed (gloo) = one process, mixed precision, crops of
+unlabelled scans, the command line."""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing as mp
+import os
+import socket
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import lahnet_rs as lr
+from lahnet_rs.data import synth_indoor
+from lahnet_rs.data.scan import DepthCamera
+from lahnet_rs.data.selfsup import crop_pair
+from lahnet_rs.train import TrainConfig, Trainer
+
+TINY = {
+    "channels": [8, 16, 32, 64],
+    "tr_channels": [16, 16, 16, 32],
+    "conv1_kernel": 3,
+    "gt_windows": [16, 8],
+    "gt_heads": [2, 2],
+    "gt_head_dims": [4, 16],
+    "it_window": 4,
+    "it_heads": 2,
+    "it_head_dim": 16,
+}
+CAM = DepthCamera(width=160, height=120, fx=131.0, fy=131.0)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("train-data")
+    synth_indoor(out, 4, seed=21, camera=CAM, grid=0.04, fragments_per_scene=6)
+    return out
+
+
+def config(data: Path, out: Path, **kw) -> TrainConfig:
+    base = dict(
+        data=[str(data)],
+        out=str(out),
+        epochs=2,
+        batch_size=2,
+        voxel_size=0.1,
+        max_steps_per_epoch=2,
+        progress=False,
+        model=dict(TINY),
+        num_pos=128,
+        num_neg=64,
+    )
+    base.update(kw)
+    return TrainConfig.from_dict(base)
+
+
+def weights(path: Path) -> dict[str, torch.Tensor]:
+    from safetensors.torch import load_file
+
+    return load_file(str(path))
+
+
+def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch) -> None:
+    cfg = dict(val=str(data), val_pairs=2, checkpoint_every=1)
+    Trainer(config(data, tmp_path / "a", **cfg)).fit()
+    calls = {"n": 0}
+    real_step = Trainer.step
+
+    def interrupted(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] == 4:  # epoch 2, second step: after a mid-epoch checkpoint
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    monkeypatch.setattr(Trainer, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        Trainer(config(data, tmp_path / "b", **cfg)).fit()
+    monkeypatch.setattr(Trainer, "step", real_step)
+    t = Trainer(config(data, tmp_path / "b", **cfg))
+    assert t.resume() and t.state["epoch"] == 1 and t.state["step"] == 1
+    t.fit()
+    for name in ("model.safetensors", "checkpoint.safetensors"):
+        a, b = weights(tmp_path / "a" / name), weights(tmp_path / "b" / name)
+        assert a.keys() == b.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), (name, k)
+    rows = list(csv.DictReader(open(tmp_path / "a" / "metrics.csv")))
+    assert sum(1 for r in rows if r["val_fmr"]) == 2
+    model = lr.load_model(tmp_path / "b" / "model")
+    assert model.config.channels == (8, 16, 32, 64)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_rank(rank: int, world: int, port: int, cfg: dict) -> None:
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1",
+        MASTER_PORT=str(port),
+        RANK=str(rank),
+        WORLD_SIZE=str(world),
+        LOCAL_RANK=str(rank),
+    )
+    torch.set_num_threads(1)
+    lr.set_num_threads(1)
+    Trainer(TrainConfig.from_dict(cfg)).fit()
+    torch.distributed.destroy_process_group()
+
+
+def _losses(out: Path) -> np.ndarray:
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    return np.array([float(r["loss"]) for r in rows if r["loss"]])
+
+
+def test_distributed_gloo_matches_one_process(data: Path, tmp_path: Path) -> None:
+    one = config(data, tmp_path / "one")
+    Trainer(one).fit()
+    ddp = asdict(config(data, tmp_path / "ddp"))
+    ctx = mp.get_context("fork")
+    port = _free_port()
+    procs = [ctx.Process(target=_ddp_rank, args=(r, 2, port, ddp)) for r in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(300)
+    assert all(p.exitcode == 0 for p in procs), [p.exitcode for p in procs]
+    a, b = _losses(tmp_path / "one"), _losses(tmp_path / "ddp")
+    assert len(a) == len(b) == 4
+    np.testing.assert_allclose(b, a, rtol=1e-4)
+    wa, wb = (
+        weights(tmp_path / "one" / "model.safetensors"),
+        weights(tmp_path / "ddp" / "model.safetensors"),
+    )
+    for k in wa:
+        torch.testing.assert_close(wb[k], wa[k], atol=1e-3, rtol=1e-3)
+
+
+def test_mixed_precision_step_on_cpu(data: Path, tmp_path: Path) -> None:
+    t = Trainer(config(data, tmp_path / "amp", amp="bf16", epochs=1, max_steps_per_epoch=1))
+    t.fit()
+    loss = _losses(tmp_path / "amp")
+    assert len(loss) == 1 and np.isfinite(loss).all()
+    with pytest.raises(ValueError, match="amp"):
+        config(data, tmp_path, amp="int8")
+
+
+def test_crops_of_a_scan_are_aligned_by_identity(data: Path) -> None:
+    scan = lr.read_points(next(data.rglob("cloud_bin_*.ply")))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        a, b = crop_pair(scan, rng, overlap=(0.3, 0.7))
+        assert min(len(a), len(b)) > 0.2 * len(scan) * 0.5
+        ov = lr.overlap_ratio(a, b, np.eye(4), 0.05)
+        assert 0.2 < ov < 0.9, ov
+        # Shifted by 1 m, the crops no longer overlap: the identity is their ground truth.
+        shifted = np.eye(4)
+        shifted[0, 3] = 1.0
+        assert lr.overlap_ratio(a, b, shifted, 0.05) < ov / 2
+
+
+def test_self_supervised_mixes_with_labelled_pairs(data: Path, tmp_path: Path) -> None:
+    scans = tmp_path / "scans"
+    scans.mkdir()
+    for k, f in enumerate(sorted(data.rglob("cloud_bin_*.ply"))[:2]):
+        lr.io.write_points(scans / f"scan{k}.npy", lr.read_points(f))
+    t = Trainer(
+        config(data, tmp_path / "ss", self_supervised=[str(scans)], epochs=1, max_steps_per_epoch=3)
+    )
+    assert len(t.dataset) == 4 + 2
+    t.fit()
+    assert len(_losses(tmp_path / "ss")) == 3
+    with pytest.raises(ValueError, match="no point files"):
+        Trainer(config(data, tmp_path / "x", self_supervised=[str(tmp_path / "empty")]))
+
+
+def test_train_cli(data: Path, tmp_path: Path) -> None:
+    import json
+
+    from lahnet_rs.cli import main
+
+    cfg = tmp_path / "c.json"
+    cfg.write_text(
+        json.dumps(
+            {
+                "voxel_size": 0.1,
+                "model": TINY,
+                "num_pos": 64,
+                "num_neg": 32,
+                "progress": False,
+                "max_steps_per_epoch": 1,
+            }
+        )
+    )
+    out = tmp_path / "cli"
+    rc = main(
+        [
+            "train",
+            "--config",
+            str(cfg),
+            "--data",
+            str(data),
+            "--epochs",
+            "1",
+            "--out",
+            str(out),
+            "--batch-size",
+            "2",
+            "--set",
+            "seed=3",
+        ]
+    )
+    assert rc == 0 and (out / "model.safetensors").is_file() and (out / "model.json").is_file()
+    assert lr.load_model(out / "model").config.seed == 3
+    assert main(["train", "--config", str(cfg), "--out", str(out), "--epochs", "1"]) == 2
+    assert main(["train", "--data", str(data), "--set", "nonsense=1"]) == 2
