@@ -59,9 +59,8 @@ def main() -> None:
     print(f"\ntraining throughput, 2.5 cm, batch {args.batch_size}, {args.threads} threads, CPU")
     for name, r in rows.items():
         print(f"{name:<8}{r['pairs_per_s']:8.3f} pairs/s  ({r['steps']} steps)")
-    print(
-        f"LAHNet / FCGF time per pair: {rows['FCGF']['pairs_per_s'] / rows['LAHNet']['pairs_per_s']:.2f}x"
-    )
+    ratio = rows["FCGF"]["pairs_per_s"] / rows["LAHNet"]["pairs_per_s"]
+    print(f"LAHNet / FCGF time per pair: {ratio:.2f}x")
     Path("results").mkdir(exist_ok=True)
     Path("results/bench_train.json").write_text(json.dumps(rows, indent=2) + "\n")
 
