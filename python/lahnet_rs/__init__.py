@@ -19,6 +19,7 @@ from .geometry import (
 from .gtlog import read_gt_info, read_gt_log
 from .io import read_points
 from .model import LAHNet, LAHNetConfig, extract_features, geometry_plan, load_model
+from .pipeline import IcpResult, Registration, estimate, icp, register
 from .ransac import RansacResult, ransac
 from .threads import get_num_threads, num_threads, set_num_threads
 from .windows import Windows, window_rms_radius
@@ -26,17 +27,21 @@ from .windows import Windows, window_rms_radius
 __all__ = [
     "DEFAULT_SCHEME",
     "SCHEMES",
+    "IcpResult",
     "LAHNet",
     "LAHNetConfig",
     "LahnetError",
     "RansacResult",
+    "Registration",
     "Windows",
     "__version__",
     "data",
+    "estimate",
     "extract_features",
     "geometry_plan",
     "get_num_threads",
     "gtlog",
+    "icp",
     "knn",
     "load_model",
     "lsh_projections",
@@ -52,6 +57,7 @@ __all__ = [
     "read_gt_info",
     "read_gt_log",
     "read_points",
+    "register",
     "set_num_threads",
     "voxel_downsample",
     "voxelize",

@@ -66,3 +66,18 @@ def geometry_plan(
     rounds: int,
     seed: int,
 ) -> dict[str, Any]: ...
+def icp(
+    src: npt.NDArray[np.float32],
+    tgt: npt.NDArray[np.float32],
+    init: npt.NDArray[np.float64],
+    max_distance: float,
+    max_iterations: int,
+    tolerance: float,
+) -> tuple[npt.NDArray[np.float64], float, float, int]: ...
+def raycast(
+    shapes: npt.NDArray[np.float64],
+    origin: npt.NDArray[np.float64],
+    dirs: npt.NDArray[np.float32],
+    t_min: float,
+    t_max: float,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]: ...

@@ -93,6 +93,48 @@ def synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def register_command(args: argparse.Namespace) -> int:
+    """Register SRC onto TGT with LAHNet features + RANSAC (+ ICP)."""
+    import json
+
+    from .pipeline import register
+
+    reg = register(
+        args.source,
+        args.target,
+        model=args.weights,
+        voxel_size=args.voxel_size,
+        num_points=args.num_points,
+        refine=args.icp,
+        device=args.device,
+        seed=args.seed,
+    )
+    if args.out:
+        np.savetxt(args.out, reg.transform, fmt="%.10f")
+    if args.plot:
+        from .plots import registration_overlay
+
+        registration_overlay(
+            reg.source_points,
+            reg.target_points,
+            reg.transform,
+            args.plot,
+            title=f"{args.source} -> {args.target}",
+        )
+    if args.json:
+        print(json.dumps(reg.to_json()))
+        return 0
+    print("transform (source -> target):")
+    for row in reg.transform:
+        print("  " + " ".join(f"{v:12.6f}" for v in row))
+    print(
+        f"fitness {reg.fitness:.4f}, inlier RMSE {reg.inlier_rmse:.4f} m, "
+        f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
+    )
+    print("timings: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items()))
+    return 0
+
+
 def train_command(args: argparse.Namespace) -> int:
     """Train a model; see lahnet_rs.train."""
     from .train import config_from_args, train
@@ -134,6 +176,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scans", type=int, default=60, help="LiDAR scans, outdoor")
     p.add_argument("--sequence", default="00", help="KITTI sequence name, outdoor")
     p.set_defaults(func=synth)
+    p = sub.add_parser("register", help="register SRC onto TGT; prints the 4x4 transform")
+    p.add_argument("source", help="source cloud (.ply, .pcd, .npy, .npz, .pth, .bin)")
+    p.add_argument("target", help="target cloud")
+    p.add_argument("--weights", default="default", help="model saved by LAHNet.save / lahnet train")
+    p.add_argument("--voxel-size", type=float, default=0.025)
+    p.add_argument("--num-points", type=int, default=5000, help="sampled voxels per cloud")
+    p.add_argument("--icp", action="store_true", help="refine with point-to-point ICP")
+    p.add_argument("--device", default=None, help="torch device for the network (cpu, cuda)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", help="write the transform as a 4x4 text file")
+    p.add_argument("--plot", help="write a before/after PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=register_command)
     from .train import add_arguments
 
     p = sub.add_parser("train", help="train LAHNet (FCGF's recipe); see configs/*.yaml")

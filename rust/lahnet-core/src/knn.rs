@@ -299,7 +299,7 @@ pub fn apply(t: &Transform, p: &Point) -> Point {
     std::array::from_fn(|i| (t[i][0] * x[0] + t[i][1] * x[1] + t[i][2] * x[2] + t[i][3]) as f32)
 }
 
-fn check_transform(t: &Transform) -> Result<()> {
+pub(crate) fn check_transform(t: &Transform) -> Result<()> {
     if t.iter().flatten().any(|v| !v.is_finite()) {
         return invalid("transform must be finite");
     }

@@ -10,6 +10,7 @@
 //! input and seed give the same output whatever the number of threads.
 
 pub mod error;
+pub mod icp;
 pub mod kernel_map;
 pub mod knn;
 pub mod lsh;

@@ -163,3 +163,28 @@ pub fn ransac<'py>(
         res.success,
     ))
 }
+
+type IcpOut<'py> = (Bound<'py, PyArray2<f64>>, f64, f64, usize);
+
+/// Point-to-point ICP: `(transform (4,4), fitness, inlier_rmse, iterations)`.
+#[pyfunction]
+pub fn icp<'py>(
+    py: Python<'py>,
+    src: PyReadonlyArray2<'py, f32>,
+    tgt: PyReadonlyArray2<'py, f32>,
+    init: PyReadonlyArray2<'py, f64>,
+    max_distance: f64,
+    max_iterations: usize,
+    tolerance: f64,
+) -> PyResult<IcpOut<'py>> {
+    let (s, t) = (points(&src)?, points(&tgt)?);
+    let init = transform(Some(init))?.expect("given");
+    let params = lahnet_core::icp::IcpParams {
+        max_distance,
+        max_iterations,
+        tolerance,
+    };
+    let res = run(py, move || lahnet_core::icp::icp(&s, &t, &init, &params))?;
+    let m: Vec<f64> = res.transform.iter().flatten().copied().collect();
+    Ok((mat(py, m, 4)?, res.fitness, res.inlier_rmse, res.iterations))
+}

@@ -1,0 +1,220 @@
+"""``lr.register``: two clouds in, a source->target transform out.
+
+voxelise -> geometry plans -> LAHNet features -> ``num_points`` sampled voxels per cloud ->
+mutual nearest features (Rust) -> RANSAC (Rust) -> optional point-to-point ICP (Rust).
+:func:`estimate` is the part after the features, for correspondences from anywhere.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from . import _native
+from ._validate import as_points, integer, positive_float
+from .correspond import as_transform, mutual_matches
+from .io import read_points
+from .ransac import RansacResult, ransac
+
+WEIGHTS = Path(__file__).resolve().parent / "weights"
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    transform: npt.NDArray[np.float64]
+    fitness: float
+    inlier_rmse: float
+    iterations: int
+
+
+def icp(
+    source: Any,
+    target: Any,
+    init: Any = None,
+    *,
+    max_distance: float = 0.05,
+    max_iterations: int = 50,
+    tolerance: float = 1e-6,
+) -> IcpResult:
+    """Point-to-point ICP from ``init`` (identity by default): nearest target point of every
+    moved source point, pairs beyond ``max_distance`` dropped, Kabsch, until converged."""
+    s, t = as_points(source, "source"), as_points(target, "target")
+    init = np.eye(4) if init is None else as_transform(init, "init")
+    m, fit, rmse, it = _native.icp(
+        s,
+        t,
+        init,
+        positive_float(max_distance, "max_distance"),
+        integer(max_iterations, "max_iterations", minimum=1),
+        float(tolerance),
+    )
+    return IcpResult(m, fit, rmse, it)
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Result of :func:`register` / :func:`estimate`."""
+
+    transform: npt.NDArray[np.float64]  # (4, 4) source -> target
+    correspondences: npt.NDArray[np.int64]  # (K, 2) into source_points / target_points
+    source_points: npt.NDArray[np.float32]
+    target_points: npt.NDArray[np.float32]
+    inlier_ratio: float  # share of correspondences RANSAC kept
+    ransac: RansacResult
+    icp: IcpResult | None = None
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def fitness(self) -> float:
+        return self.icp.fitness if self.icp is not None else self.ransac.fitness
+
+    @property
+    def inlier_rmse(self) -> float:
+        return self.icp.inlier_rmse if self.icp is not None else self.ransac.inlier_rmse
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "transform": self.transform.tolist(),
+            "fitness": self.fitness,
+            "inlier_rmse": self.inlier_rmse,
+            "inlier_ratio": self.inlier_ratio,
+            "correspondences": len(self.correspondences),
+            "ransac_iterations": self.ransac.iterations,
+            "ransac_success": self.ransac.success,
+            "icp_iterations": None if self.icp is None else self.icp.iterations,
+            "timings_s": self.timings,
+        }
+
+
+def as_cloud(x: Any, name: str) -> npt.NDArray[np.float32]:
+    """A path, an (N, 3) array or an ``open3d.geometry.PointCloud`` as float32 points."""
+    if isinstance(x, str | Path):
+        return read_points(x)
+    if hasattr(x, "points") and not isinstance(x, np.ndarray):  # open3d PointCloud
+        return as_points(np.asarray(x.points), name)
+    return as_points(x, name)
+
+
+def estimate(
+    source_points: Any,
+    target_points: Any,
+    correspondences: Any,
+    *,
+    distance: float = 0.05,
+    max_iterations: int = 50_000,
+    confidence: float = 0.999,
+    seed: int = 0,
+    refine: bool | dict[str, Any] = False,
+    icp_source: Any = None,
+    icp_target: Any = None,
+) -> Registration:
+    """RANSAC on given correspondences, then optional ICP (``refine=True`` or a dict of
+    :func:`icp` arguments) on ``icp_source``/``icp_target`` (default: the same points)."""
+    s, t = as_points(source_points, "source_points"), as_points(target_points, "target_points")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    res = ransac(
+        s,
+        t,
+        correspondences,
+        distance=distance,
+        max_iterations=max_iterations,
+        confidence=confidence,
+        seed=seed,
+    )
+    timings["ransac"] = time.perf_counter() - t0
+    refined = None
+    transform = res.transform
+    if refine:
+        kw = {"max_distance": distance, **(refine if isinstance(refine, dict) else {})}
+        t0 = time.perf_counter()
+        refined = icp(
+            s if icp_source is None else icp_source,
+            t if icp_target is None else icp_target,
+            res.transform,
+            **kw,
+        )
+        timings["icp"] = time.perf_counter() - t0
+        transform = refined.transform
+    corr = np.asarray(correspondences, dtype=np.int64).reshape(-1, 2)
+    ir = float(res.inliers.mean()) if len(res.inliers) else 0.0
+    return Registration(transform, corr, s, t, ir, res, refined, timings)
+
+
+def resolve_model(model: Any, device: Any = None) -> Any:
+    """``"default"`` (the bundled weights), a path saved by ``LAHNet.save``, or a model."""
+    from .model import LAHNet, load_model
+
+    if isinstance(model, LAHNet):
+        return model
+    if isinstance(model, str) and model == "default":
+        path = WEIGHTS / "default.safetensors"
+        if not path.is_file():
+            raise ValueError(
+                "this version ships no default weights yet; pass model=<path to a model saved "
+                "by LAHNet.save or exported by lahnet train>"
+            )
+        return load_model(path, device=device)
+    if isinstance(model, str | Path):
+        return load_model(model, device=device)
+    raise TypeError(f"model must be 'default', a path or a LAHNet, got {type(model).__name__}")
+
+
+def register(
+    source: Any,
+    target: Any,
+    *,
+    model: Any = "default",
+    voxel_size: float = 0.025,
+    num_points: int = 5000,
+    mutual: bool = True,
+    ransac: dict[str, Any] | None = None,
+    refine: bool | dict[str, Any] = False,
+    device: Any = None,
+    seed: int = 0,
+) -> Registration:
+    """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
+
+    ``ransac`` overrides :func:`estimate`'s RANSAC settings (distance defaults to 2 voxels);
+    ``refine`` adds point-to-point ICP on the voxelised clouds; ``device`` runs the network
+    there (``"cuda"`` when asked and available).
+    """
+    from .model import extract_features
+
+    t_all = time.perf_counter()
+    src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
+    size = positive_float(voxel_size, "voxel_size")
+    n = integer(num_points, "num_points", minimum=3)
+    net = resolve_model(model, device)
+    t0 = time.perf_counter()
+    sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
+    t_feat = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))
+    ti = np.sort(rng.choice(len(tv), min(n, len(tv)), replace=False))
+    t0 = time.perf_counter()
+    pairs = mutual_matches(sf[si], tf[ti], mutual=mutual)
+    t_match = time.perf_counter() - t0
+    opts = {"distance": 2 * size, "seed": seed, **(ransac or {})}
+    reg = estimate(sv[si], tv[ti], pairs, refine=refine, icp_source=sv, icp_target=tv, **opts)
+    timings = {
+        "features": t_feat,
+        "matching": t_match,
+        **reg.timings,
+        "total": time.perf_counter() - t_all,
+    }
+    return Registration(
+        reg.transform,
+        reg.correspondences,
+        reg.source_points,
+        reg.target_points,
+        reg.inlier_ratio,
+        reg.ransac,
+        reg.icp,
+        timings,
+    )

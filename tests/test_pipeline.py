@@ -1,0 +1,113 @@
+"""lr.register / lr.estimate / lr.icp and `lahnet register`."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+from lahnet_rs.data import ThreeDMatchBenchmark
+from lahnet_rs.metrics import rre, rte
+
+TINY = dict(
+    channels=(8, 16, 32, 64),
+    tr_channels=(16, 16, 16, 32),
+    conv1_kernel=3,
+    gt_windows=(16, 8),
+    gt_heads=(2, 2),
+    gt_head_dims=(4, 16),
+    it_window=4,
+    it_heads=2,
+    it_head_dim=16,
+)
+
+
+@pytest.fixture(scope="module")
+def real_pairs(real_dir: Path):
+    return list(ThreeDMatchBenchmark(real_dir.parent, missing="skip"))
+
+
+def test_estimate_recovers_real_pairs_from_contaminated_correspondences(real_pairs) -> None:
+    for k, p in enumerate(real_pairs):
+        s, t = lr.voxel_downsample(p.source, 0.025), lr.voxel_downsample(p.target, 0.025)
+        gt = lr.radius_pairs(s, t, 0.025, p.transform)
+        rng = np.random.default_rng(k)
+        good = gt[rng.choice(len(gt), 300, replace=False)]
+        bad = np.stack([rng.integers(0, len(s), 700), rng.integers(0, len(t), 700)], 1)
+        for refine in (False, True):
+            reg = lr.estimate(s, t, np.concatenate([good, bad]), refine=refine)
+            assert rre(reg.transform, p.transform) < 5 and rte(reg.transform, p.transform) < 0.1
+            assert 0.25 < reg.inlier_ratio < 0.35  # 30 % were correct
+            assert (reg.icp is not None) == refine and "ransac" in reg.timings
+
+
+def test_icp_refines_a_perturbed_pose(real_pairs) -> None:
+    p = real_pairs[0]
+    s, t = lr.voxel_downsample(p.source, 0.02), lr.voxel_downsample(p.target, 0.02)
+    off = np.eye(4)
+    c, sn = np.cos(0.03), np.sin(0.03)
+    off[:3, :3] = [[c, -sn, 0], [sn, c, 0], [0, 0, 1]]
+    off[:3, 3] = [0.03, -0.02, 0.01]
+    start = off @ p.transform
+    res = lr.icp(s, t, start, max_distance=0.1, max_iterations=60)
+    assert rre(res.transform, p.transform) < rre(start, p.transform) / 2
+    assert rte(res.transform, p.transform) < 0.05 and res.fitness > 0.6
+    with pytest.raises(ValueError, match="max_distance"):
+        lr.icp(s, t, start, max_distance=0)
+
+
+def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path) -> None:
+    import torch
+
+    room = lr.data.synthetic_room(30_000, seed=2)
+    torch.manual_seed(0)
+    model = lr.LAHNet(**TINY)
+    a = lr.register(room, room + 0.01, model=model, voxel_size=0.08, num_points=500)
+    b = lr.register(room, room + 0.01, model=model, voxel_size=0.08, num_points=500)
+    np.testing.assert_array_equal(a.transform, b.transform)
+    assert a.transform.shape == (4, 4) and np.allclose(a.transform[3], [0, 0, 0, 1])
+    assert a.correspondences.shape[1] == 2 and len(a.source_points) <= 500
+    assert set(a.timings) >= {"features", "matching", "ransac", "total"}
+    model.save(tmp_path / "m")
+    c = lr.register(room, room + 0.01, model=str(tmp_path / "m"), voxel_size=0.08, num_points=500)
+    np.testing.assert_array_equal(c.transform, a.transform)
+    with pytest.raises(ValueError, match="num_points"):
+        lr.register(room, room, model=model, num_points=2)
+    with pytest.raises(TypeError, match="model"):
+        lr.register(room, room, model=3)
+    with pytest.raises(ValueError, match="default weights"):
+        lr.register(room, room)
+
+
+def test_register_cli_json(tmp_path: Path, capsys) -> None:
+    import torch
+
+    from lahnet_rs.cli import main
+    from lahnet_rs.io import write_points
+
+    room = lr.data.synthetic_room(20_000, seed=4)
+    write_points(tmp_path / "a.ply", room)
+    write_points(tmp_path / "b.pcd", room + 0.02)
+    torch.manual_seed(0)
+    lr.LAHNet(**TINY).save(tmp_path / "m")
+    args = [
+        "register",
+        str(tmp_path / "a.ply"),
+        str(tmp_path / "b.pcd"),
+        "--weights",
+        str(tmp_path / "m"),
+        "--voxel-size",
+        "0.08",
+        "--num-points",
+        "400",
+    ]
+    assert main([*args, "--json", "--out", str(tmp_path / "t.txt")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert np.asarray(out["transform"]).shape == (4, 4)
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "t.txt"), out["transform"], atol=1e-9)
+    assert main(args) == 0
+    assert "transform (source -> target)" in capsys.readouterr().out
+    assert main(["register", str(tmp_path / "a.ply"), str(tmp_path / "missing.ply")]) == 2
