@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -135,6 +136,64 @@ def register_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _points_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a list like 5000,2500, got {text!r}") from None
+
+
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected i/n such as 0/4, got {text!r}") from None
+    return i, n
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    """Run the published protocol on a benchmark; writes pairs.csv and summary.{json,md}."""
+    import json
+
+    from .evaluate import EvalConfig, evaluate, threshold_curves
+
+    cfg = EvalConfig(
+        benchmark=args.benchmark,
+        data_root=args.data_root,
+        benchmarks_dir=args.benchmarks_dir,
+        method=args.method,
+        weights=args.weights,
+        voxel_size=args.voxel_size,
+        num_points=args.num_points,
+        out=args.out,
+        shard=args.shard,
+        missing=args.missing,
+        device=args.device,
+        max_pairs=args.max_pairs,
+    )
+    summary = evaluate(cfg, progress=not args.no_progress)
+    if summary is None:
+        print(
+            f"shard {cfg.shard[0]}/{cfg.shard[1]} done; the summary is written when every "
+            "shard has finished"
+        )
+        return 0
+    out = Path(cfg.out)
+    if args.plots:
+        from .plots import recall_vs_points, threshold_figure
+
+        rows = [json.loads(p.read_text()) for p in sorted((out / "pairs").glob("*.json"))]
+        threshold_figure(
+            threshold_curves(rows, max(cfg.num_points), cfg.tau1, cfg.tau2),
+            out / "fmr_thresholds.png",
+            label=cfg.method,
+        )
+        metric = "success" if cfg.benchmark == "KITTI" else "rr"
+        recall_vs_points(summary, out / "recall_vs_points.png", metric=metric)
+    print((out / "summary.md").read_text(), end="")
+    return 0
+
+
 def train_command(args: argparse.Namespace) -> int:
     """Train a model; see lahnet_rs.train."""
     from .train import config_from_args, train
@@ -189,6 +248,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", help="write a before/after PNG")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=register_command)
+    p = sub.add_parser("evaluate", help="run the 3DMatch/3DLoMatch/KITTI protocol")
+    p.add_argument("--benchmark", choices=("3DMatch", "3DLoMatch", "KITTI"), default="3DMatch")
+    p.add_argument("--data-root", required=True, help="fragments (or KITTI dataset) folder")
+    p.add_argument("--benchmarks-dir", help="folder holding 3DMatch/ and 3DLoMatch/ gt files")
+    p.add_argument("--method", choices=("lahnet", "fpfh"), default="lahnet")
+    p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
+    p.add_argument("--voxel-size", type=float, help="default 0.025 (0.3 on KITTI)")
+    p.add_argument("--num-points", type=_points_list, default=(5000, 2500, 1000, 500, 250))
+    p.add_argument("--out", default="results/eval")
+    p.add_argument("--shard", type=_shard, default=(0, 1), help="i/n: this process's share")
+    p.add_argument(
+        "--missing",
+        choices=("error", "skip"),
+        default="error",
+        help="pairs whose fragments are absent: fail, or skip them",
+    )
+    p.add_argument("--max-pairs", type=int, default=0)
+    p.add_argument("--device")
+    p.add_argument("--plots", action="store_true", help="also write the threshold/recall PNGs")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=evaluate_command)
     from .train import add_arguments
 
     p = sub.add_parser("train", help="train LAHNet (FCGF's recipe); see configs/*.yaml")

@@ -60,3 +60,45 @@ def registration_overlay(
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def threshold_figure(curves: dict[str, Any], path: str | Path, *, label: str = "") -> Path:
+    """FMR vs tau1 and vs tau2 (the paper's threshold figure) from
+    :func:`lahnet_rs.evaluate.threshold_curves`."""
+    plt = _pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    a.plot(curves["tau1"], 100 * np.asarray(curves["fmr_vs_tau1"]), marker="o", label=label)
+    a.set_xlabel("inlier distance tau1 (m)")
+    a.set_ylabel("FMR (%)")
+    b.plot(curves["tau2"], 100 * np.asarray(curves["fmr_vs_tau2"]), marker="o", label=label)
+    b.set_xlabel("inlier ratio threshold tau2")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+        ax.set_ylim(0, 100)
+    if label:
+        a.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def recall_vs_points(summary: dict[str, Any], path: str | Path, *, metric: str = "rr") -> Path:
+    """Registration recall (or another summary metric) vs number of sampled points."""
+    plt = _pyplot()
+    pts = sorted(int(n) for n in summary["by_points"])
+    vals = [100 * summary["by_points"][str(n)]["mean_std"][metric][0] for n in pts]
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot(pts, vals, marker="o")
+    ax.set_xscale("log")
+    ax.set_xlabel("sampled points")
+    ax.set_ylabel(f"{metric.upper()} (%)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -88,7 +88,8 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
     """The pairs of a 3DMatch-layout benchmark; indexing reads the two fragments.
 
     ``missing="error"`` (default) raises if a listed fragment is absent; ``"skip"`` keeps
-    only pairs whose fragments exist (e.g. a partial copy of the test set).
+    only pairs whose fragments exist (e.g. a partial copy of the test set); ``"keep"`` keeps
+    every listed pair (paths ``None`` where absent: for counting and ground truth only).
     """
 
     def __init__(
@@ -100,8 +101,8 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
         scenes: Sequence[str] | None = None,
         missing: str = "error",
     ) -> None:
-        if missing not in ("error", "skip"):
-            raise ValueError(f"missing must be 'error' or 'skip', got {missing!r}")
+        if missing not in ("error", "skip", "keep"):
+            raise ValueError(f"missing must be 'error', 'skip' or 'keep', got {missing!r}")
         self.data_root = Path(data_root)
         if not self.data_root.is_dir():
             raise ValueError(f"data_root {self.data_root} is not a directory")
@@ -131,7 +132,7 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
         out = []
         for r in read_gt_log(gt / "gt.log"):
             src, tgt = _fragment(sdir, r.j), _fragment(sdir, r.i)
-            if src is None or tgt is None:
+            if (src is None or tgt is None) and missing != "keep":
                 if missing == "skip":
                     continue
                 k = r.j if src is None else r.i
@@ -161,7 +162,8 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
         if not isinstance(k, int | np.integer):
             raise TypeError(f"index must be an int, got {type(k).__name__}")
         p = self.pairs[k]
-        assert p.source_path is not None and p.target_path is not None
+        if p.source_path is None or p.target_path is None:
+            raise ValueError(f"pair {p.i}-{p.j} of {p.scene}: fragment files are missing")
         fields = {f: getattr(p, f) for f in PairInfo.__dataclass_fields__}
         return Pair(**fields, source=read_points(p.source_path), target=read_points(p.target_path))
 

@@ -1,0 +1,420 @@
+"""The published evaluation protocols (DESIGN.md §5, reference/protocols.md §1-3).
+
+3DMatch / 3DLoMatch, per pair and per number of sampled points n (5000 ... 250): n random
+voxels per cloud, nearest features mutual and non-mutual; IR = share of correspondences
+within tau1 = 0.1 m under the ground truth; a pair counts for FMR when IR > tau2 = 5 %;
+RANSAC on the mutual correspondences gives the estimate, scored by RRE, RTE and the official
+gt.info RMSE (registered when <= 0.2 m; registration recall over non-consecutive pairs).
+Scene means, then mean and std over scenes, as the paper's tables. KITTI: success when
+RTE < 2 m and RRE < 5°, mean RRE / RTE over successful pairs.
+
+Outputs under ``out``: ``pairs/<k>.json`` (one per pair; a rerun skips them, so an interrupted
+run resumes; shards ``i/n`` take the pairs with ``k % n == i``), ``features/<k>.npz`` (the
+pair's features: with the Interaction Transformer they depend on both clouds, so the cache is
+per pair), and once every pair is done ``pairs.csv``, ``summary.json``, ``summary.md``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .correspond import mutual_matches
+from .metrics import kitti_success, rmse_3dmatch, rre, rte
+from .ransac import ransac
+
+NUM_POINTS = (5000, 2500, 1000, 500, 250)
+
+
+@dataclass
+class EvalConfig:
+    benchmark: str = "3DMatch"  # 3DMatch | 3DLoMatch | KITTI
+    data_root: str = ""
+    benchmarks_dir: str | None = None
+    method: str = "lahnet"  # lahnet (weights) | fpfh (Open3D)
+    weights: str = "default"
+    voxel_size: float | None = None  # 0.025 indoors, 0.3 on KITTI
+    num_points: tuple[int, ...] = NUM_POINTS
+    tau1: float = 0.1
+    tau2: float = 0.05
+    ransac_distance: float | None = None  # 2 voxels by default
+    ransac_iterations: int = 50_000
+    out: str = "results/eval"
+    shard: tuple[int, int] = (0, 1)
+    missing: str = "error"
+    device: str | None = None
+    seed: int = 0
+    max_pairs: int = 0  # 0 = all
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.benchmark not in ("3DMatch", "3DLoMatch", "KITTI"):
+            raise ValueError(
+                f"benchmark must be 3DMatch, 3DLoMatch or KITTI, got {self.benchmark!r}"
+            )
+        if self.method not in ("lahnet", "fpfh"):
+            raise ValueError(f"method must be lahnet or fpfh, got {self.method!r}")
+        i, n = self.shard
+        if not 0 <= i < n:
+            raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
+        if self.voxel_size is None:
+            self.voxel_size = 0.3 if self.benchmark == "KITTI" else 0.025
+        if self.ransac_distance is None:
+            self.ransac_distance = 2 * self.voxel_size
+        self.num_points = tuple(int(v) for v in self.num_points)
+
+
+@dataclass(frozen=True)
+class EvalPair:
+    key: int
+    scene: str
+    i: int
+    j: int
+    transform: np.ndarray
+    info: np.ndarray | None
+    load: Callable[[], tuple[np.ndarray, np.ndarray]]
+
+
+def benchmark_pairs(cfg: EvalConfig) -> list[EvalPair]:
+    if cfg.benchmark == "KITTI":
+        from .data.kitti import KITTIOdometry
+
+        data = KITTIOdometry(cfg.data_root)
+
+        def kitti_loader(seq: int, t0: int, t1: int) -> Callable:
+            return lambda: (data.scan(seq, t0), data.scan(seq, t1))
+
+        return [
+            EvalPair(
+                k,
+                f"{seq:02d}",
+                t0,
+                t1,
+                data.ground_truth(seq, t0, t1),
+                None,
+                kitti_loader(seq, t0, t1),
+            )
+            for k, (seq, t0, t1) in enumerate(data.pairs)
+        ]
+    from .data.threedmatch import ThreeDMatchBenchmark
+    from .io import read_points
+
+    bench = ThreeDMatchBenchmark(
+        cfg.data_root, cfg.benchmark, cfg.benchmarks_dir, missing=cfg.missing
+    )
+
+    def loader(p: Any) -> Callable:
+        return lambda: (read_points(p.source_path), read_points(p.target_path))
+
+    return [
+        EvalPair(k, p.scene, p.i, p.j, p.transform, p.info, loader(p))
+        for k, p in enumerate(bench.pairs)
+    ]
+
+
+# -- features -----------------------------------------------------------------------------
+
+
+def fpfh_features(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Open3D FPFH on the voxelised cloud (normals within 2 voxels, features within 5)."""
+    try:
+        import open3d as o3d
+    except ImportError:
+        raise ValueError("the FPFH baseline needs open3d: pip install open3d") from None
+    from .geometry import voxel_downsample
+
+    pts = voxel_downsample(points, voxel)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+    f = o3d.pipelines.registration.compute_fpfh_feature(
+        pcd, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    )
+    return pts, np.ascontiguousarray(np.asarray(f.data).T, dtype=np.float32)
+
+
+class Features:
+    def __init__(self, cfg: EvalConfig) -> None:
+        self.cfg = cfg
+        self.model = None
+        if cfg.method == "lahnet":
+            from .pipeline import resolve_model
+
+            self.model = resolve_model(cfg.weights, cfg.device)
+
+    def __call__(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, ...]:
+        v = float(self.cfg.voxel_size)
+        if self.model is None:
+            return (*fpfh_features(src, v), *fpfh_features(tgt, v))
+        from .model import extract_features
+
+        return extract_features(self.model, src, tgt, voxel_size=v, device=self.cfg.device)
+
+
+def cached_features(cfg: EvalConfig, pair: EvalPair, feats: Features) -> tuple[np.ndarray, ...]:
+    path = Path(cfg.out) / "features" / f"{pair.key}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return z["sp"], z["sf"], z["tp"], z["tf"]
+    sp, sf, tp, tf = feats(*pair.load())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, sp=sp, sf=sf, tp=tp, tf=tf)
+    tmp.replace(path)
+    return sp, sf, tp, tf
+
+
+# -- one pair -----------------------------------------------------------------------------
+
+
+def residuals(sp: np.ndarray, tp: np.ndarray, corr: np.ndarray, t: np.ndarray) -> np.ndarray:
+    moved = sp[corr[:, 0]].astype(np.float64) @ t[:3, :3].T + t[:3, 3]
+    return np.linalg.norm(moved - tp[corr[:, 1]], axis=1)
+
+
+def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    sp, sf, tp, tf = cached_features(cfg, pair, feats)
+    t_feat = time.perf_counter() - t0
+    row: dict[str, Any] = {
+        "key": pair.key,
+        "scene": pair.scene,
+        "i": pair.i,
+        "j": pair.j,
+        "voxels": [len(sp), len(tp)],
+        "feature_s": t_feat,
+        "n": {},
+    }
+    for n in cfg.num_points:
+        rng = np.random.default_rng([cfg.seed, pair.key, n])
+        si = rng.choice(len(sp), min(n, len(sp)), replace=False)
+        ti = rng.choice(len(tp), min(n, len(tp)), replace=False)
+        res: dict[str, Any] = {}
+        for mutual in (True, False):
+            corr = mutual_matches(sf[si], tf[ti], mutual=mutual)
+            corr = np.stack([si[corr[:, 0]], ti[corr[:, 1]]], 1) if len(corr) else corr
+            d = residuals(sp, tp, corr, pair.transform)
+            tag = "mutual" if mutual else "nonmutual"
+            res[f"ir_{tag}"] = float((d < cfg.tau1).mean()) if len(d) else 0.0
+            res[f"corr_{tag}"] = len(corr)
+            if mutual:
+                mutual_corr = corr
+                if n == max(cfg.num_points):
+                    res["residuals"] = d.astype(np.float32).tolist()
+        est = np.eye(4)
+        if len(mutual_corr) >= 3:
+            r = ransac(
+                sp,
+                tp,
+                mutual_corr,
+                distance=float(cfg.ransac_distance),
+                max_iterations=cfg.ransac_iterations,
+                seed=cfg.seed + pair.key,
+            )
+            est = r.transform
+        res["transform"] = est.tolist()
+        res["rre"] = rre(est, pair.transform)
+        res["rte"] = rte(est, pair.transform)
+        if cfg.benchmark == "KITTI":
+            res["success"] = kitti_success(est, pair.transform)
+        else:
+            res["rmse"] = (
+                rmse_3dmatch(est, pair.transform, pair.info) if pair.info is not None else None
+            )
+            res["success"] = res["rmse"] is not None and res["rmse"] <= 0.2
+        row["n"][str(n)] = res
+    return row
+
+
+# -- summary ------------------------------------------------------------------------------
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    v = np.asarray(values, dtype=np.float64)
+    return (float(v.mean()), float(v.std())) if len(v) else (math.nan, math.nan)
+
+
+def summarize(cfg: EvalConfig, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "config": {k: v for k, v in asdict(cfg).items() if k != "extra"},
+        "pairs": len(rows),
+        "by_points": {},
+    }
+    scenes = sorted({r["scene"] for r in rows})
+    for n in cfg.num_points:
+        key = str(n)
+        per_scene: dict[str, dict[str, float]] = {}
+        for s in scenes:
+            rs = [r for r in rows if r["scene"] == s]
+            m = [r["n"][key] for r in rs]
+            d: dict[str, float] = {
+                "pairs": len(rs),
+                "fmr_mutual": float(np.mean([x["ir_mutual"] > cfg.tau2 for x in m])),
+                "fmr_nonmutual": float(np.mean([x["ir_nonmutual"] > cfg.tau2 for x in m])),
+                "ir_mutual": float(np.mean([x["ir_mutual"] for x in m])),
+                "ir_nonmutual": float(np.mean([x["ir_nonmutual"] for x in m])),
+            }
+            ok = [x for x in m if x["success"]]
+            if cfg.benchmark == "KITTI":
+                d["success"] = len(ok) / len(m)
+            else:
+                evald = [x for r, x in zip(rs, m, strict=True) if r["j"] - r["i"] > 1]
+                d["rr"] = float(np.mean([x["success"] for x in evald])) if evald else math.nan
+            d["rre"] = float(np.mean([x["rre"] for x in ok])) if ok else math.nan
+            d["rte"] = float(np.mean([x["rte"] for x in ok])) if ok else math.nan
+            per_scene[s] = d
+        metrics = list(next(iter(per_scene.values())).keys()) if per_scene else []
+        agg = {}
+        for k in metrics:
+            if k == "pairs":
+                continue
+            vals = [v[k] for v in per_scene.values() if not math.isnan(v[k])]
+            agg[k] = _mean_std(vals)
+        out["by_points"][key] = {"scenes": per_scene, "mean_std": agg}
+    return out
+
+
+def markdown(summary: dict[str, Any], cfg: EvalConfig) -> str:
+    pct = {"fmr_mutual", "fmr_nonmutual", "ir_mutual", "ir_nonmutual", "rr", "success"}
+    lines = [f"# {cfg.benchmark} evaluation ({cfg.method}, {summary['pairs']} pairs)", ""]
+    first = summary["by_points"][str(max(cfg.num_points))]
+    cols = [k for k in first["mean_std"]]
+    lines += [
+        "## Mean ± std over scenes, by number of sampled points",
+        "",
+        "| points | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
+    for n, block in summary["by_points"].items():
+        cells = []
+        for k in cols:
+            m, s = block["mean_std"][k]
+            cells.append(f"{100 * m:.1f} ± {100 * s:.1f}" if k in pct else f"{m:.3f} ± {s:.3f}")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"## Per scene, {max(cfg.num_points)} points",
+        "",
+        "| scene | pairs | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 2) + "|",
+    ]
+    for s, d in first["scenes"].items():
+        cells = [f"{100 * d[k]:.1f}" if k in pct else f"{d[k]:.3f}" for k in cols]
+        lines.append(f"| {s} | {d['pairs']} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "FMR/IR/RR in %; RRE in degrees and RTE in metres over successful pairs; "
+        f"tau1 = {cfg.tau1} m, tau2 = {cfg.tau2}; RR over pairs with j - i > 1, "
+        "gt.info RMSE <= 0.2 m.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def write_outputs(cfg: EvalConfig, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    out = Path(cfg.out)
+    summary = summarize(cfg, rows)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "summary.md").write_text(markdown(summary, cfg))
+    with open(out / "pairs.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "scene",
+                "i",
+                "j",
+                "num_points",
+                "ir_mutual",
+                "ir_nonmutual",
+                "rre",
+                "rte",
+                "rmse",
+                "success",
+                "transform",
+            ]
+        )
+        for r in rows:
+            for n, x in r["n"].items():
+                t = " ".join(f"{v:.8g}" for v in np.asarray(x["transform"]).ravel())
+                w.writerow(
+                    [
+                        r["scene"],
+                        r["i"],
+                        r["j"],
+                        n,
+                        x["ir_mutual"],
+                        x["ir_nonmutual"],
+                        x["rre"],
+                        x["rte"],
+                        x.get("rmse"),
+                        x["success"],
+                        t,
+                    ]
+                )
+    return summary
+
+
+def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any] | None:
+    """Runs this shard's pairs (skipping those already done) and, when every pair of the
+    benchmark is done, writes the summary; returns it (None while shards are missing)."""
+    pairs = benchmark_pairs(cfg)
+    if cfg.max_pairs:
+        pairs = pairs[: cfg.max_pairs]
+    out = Path(cfg.out)
+    (out / "pairs").mkdir(parents=True, exist_ok=True)
+    i, n = cfg.shard
+    mine = [p for p in pairs if p.key % n == i and not (out / "pairs" / f"{p.key}.json").is_file()]
+    feats = Features(cfg) if mine else None
+    bar = _bar(progress, len(mine))
+    for p in mine:
+        assert feats is not None
+        row = evaluate_pair(cfg, p, feats)
+        tmp = out / "pairs" / f"{p.key}.json.tmp"
+        tmp.write_text(json.dumps(row))
+        tmp.replace(out / "pairs" / f"{p.key}.json")
+        bar.update(1)
+    bar.close()
+    done = [out / "pairs" / f"{p.key}.json" for p in pairs]
+    if not all(d.is_file() for d in done):
+        return None
+    rows = [json.loads(d.read_text()) for d in done]
+    return write_outputs(cfg, rows)
+
+
+def _bar(enabled: bool, total: int) -> Any:
+    if enabled:
+        try:
+            from tqdm import tqdm
+
+            return tqdm(total=total, desc="pairs", dynamic_ncols=True)
+        except ImportError:
+            pass
+
+    class _Null:
+        def update(self, _: int) -> None: ...
+        def close(self) -> None: ...
+
+    return _Null()
+
+
+def threshold_curves(
+    rows: list[dict[str, Any]], n: int, tau1: float = 0.1, tau2: float = 0.05
+) -> dict[str, np.ndarray]:
+    """FMR as tau1 varies (tau2 fixed) and as tau2 varies (tau1 fixed), from the stored
+    mutual-correspondence residuals at ``n`` points (the paper's threshold figure)."""
+    res = [np.asarray(r["n"][str(n)].get("residuals", []), dtype=np.float64) for r in rows]
+    t1 = np.linspace(0.01, 0.2, 20)
+    t2 = np.linspace(0.01, 0.2, 20)
+    fmr1 = np.array(
+        [np.mean([(d < a).mean() > tau2 if len(d) else False for d in res]) for a in t1]
+    )
+    fmr2 = np.array(
+        [np.mean([(d < tau1).mean() > b if len(d) else False for d in res]) for b in t2]
+    )
+    return {"tau1": t1, "fmr_vs_tau1": fmr1, "tau2": t2, "fmr_vs_tau2": fmr2}

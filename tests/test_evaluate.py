@@ -1,0 +1,197 @@
+"""The evaluation runner: protocol numbers, resume, shards, real benchmark files, CLI."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial import cKDTree
+
+import lahnet_rs as lr
+from lahnet_rs.data import ThreeDMatchBenchmark, synth_indoor
+from lahnet_rs.data.scan import DepthCamera
+from lahnet_rs.evaluate import EvalConfig, evaluate, threshold_curves
+
+TINY = dict(
+    channels=(8, 16, 32, 64),
+    tr_channels=(16, 16, 16, 32),
+    conv1_kernel=3,
+    gt_windows=(16, 8),
+    gt_heads=(2, 2),
+    gt_head_dims=(4, 16),
+    it_window=4,
+    it_heads=2,
+    it_head_dim=16,
+)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("eval")
+    synth_indoor(
+        root / "bench",
+        4,
+        seed=31,
+        camera=DepthCamera(width=160, height=120, fx=131.0, fy=131.0),
+        grid=0.03,
+        fragments_per_scene=6,
+    )
+    torch.manual_seed(0)
+    lr.LAHNet(**TINY).save(root / "tiny")
+    return root / "bench", root / "tiny"
+
+
+def cfg(bench: Path, weights: Path, out: Path, **kw) -> EvalConfig:
+    return EvalConfig(
+        data_root=str(bench),
+        weights=str(weights),
+        out=str(out),
+        voxel_size=0.08,
+        num_points=(800, 200),
+        **kw,
+    )
+
+
+def test_runner_numbers_match_an_independent_computation(setup, tmp_path: Path) -> None:
+    bench, weights = setup
+    summary = evaluate(cfg(bench, weights, tmp_path / "a"), progress=False)
+    assert summary is not None and summary["pairs"] == 4
+    assert {"summary.json", "summary.md", "pairs.csv"} <= {
+        p.name for p in (tmp_path / "a").iterdir()
+    }
+    rows = [json.loads(p.read_text()) for p in sorted((tmp_path / "a" / "pairs").glob("*.json"))]
+    pairs = ThreeDMatchBenchmark(bench).pairs
+    for row in rows:
+        p = pairs[row["key"]]
+        z = np.load(tmp_path / "a" / "features" / f"{row['key']}.npz")
+        sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
+        rng = np.random.default_rng([0, row["key"], 800])
+        si = rng.choice(len(sp), min(800, len(sp)), replace=False)
+        ti = rng.choice(len(tp), min(800, len(tp)), replace=False)
+        # non-mutual nearest feature with scipy, residuals under the ground truth
+        _, nn = cKDTree(tf[ti]).query(sf[si])
+        moved = sp[si] @ p.transform[:3, :3].T + p.transform[:3, 3]
+        ir = float((np.linalg.norm(moved - tp[ti][nn], axis=1) < 0.1).mean())
+        assert row["n"]["800"]["ir_nonmutual"] == pytest.approx(ir, abs=1e-6)
+        x = row["n"]["800"]
+        assert x["rmse"] == pytest.approx(
+            lr.metrics.rmse_3dmatch(x["transform"], p.transform, p.info)
+        )
+    by = summary["by_points"]["800"]
+    scenes = by["scenes"]
+    fmr = [
+        np.mean([r["n"]["800"]["ir_mutual"] > 0.05 for r in rows if r["scene"] == s])
+        for s in scenes
+    ]
+    assert by["mean_std"]["fmr_mutual"][0] == pytest.approx(float(np.mean(fmr)))
+    curves = threshold_curves(rows, 800)
+    assert curves["fmr_vs_tau1"].shape == (20,) and (np.diff(curves["fmr_vs_tau1"]) >= 0).all()
+
+
+def test_resume_and_shards_give_the_same_summary(setup, tmp_path: Path) -> None:
+    bench, weights = setup
+    one = evaluate(cfg(bench, weights, tmp_path / "one"), progress=False)
+    stamp = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "pairs").iterdir()}
+    again = evaluate(cfg(bench, weights, tmp_path / "one"), progress=False)
+    assert stamp == {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "pairs").iterdir()}
+    assert again == one
+    assert evaluate(cfg(bench, weights, tmp_path / "sh", shard=(0, 2)), progress=False) is None
+    both = evaluate(cfg(bench, weights, tmp_path / "sh", shard=(1, 2)), progress=False)
+    assert both is not None
+    assert both["by_points"] == one["by_points"]
+
+
+def test_real_benchmark_files(bench_dir: Path, real_dir: Path, setup, tmp_path: Path) -> None:
+    root = bench_dir.parent
+    counts = {}
+    for name in ("3DMatch", "3DLoMatch"):
+        b = ThreeDMatchBenchmark(root, name, missing="keep")
+        counts[name] = (len(b), sum(p.j - p.i > 1 for p in b.pairs), len(b.scenes))
+    assert counts == {"3DMatch": (1623, 1279, 8), "3DLoMatch": (1781, 1726, 8)}
+    _, weights = setup
+    s = evaluate(
+        EvalConfig(
+            data_root=str(root),
+            weights=str(weights),
+            out=str(tmp_path / "r"),
+            missing="skip",
+            voxel_size=0.05,
+            num_points=(1000,),
+        ),
+        progress=False,
+    )
+    assert s is not None and s["pairs"] == 3
+    assert list(s["by_points"]["1000"]["scenes"]) == ["7-scenes-redkitchen"]
+
+
+def test_fpfh_baseline_on_real_pairs(bench_dir: Path, real_dir: Path, tmp_path: Path) -> None:
+    pytest.importorskip("open3d")
+    s = evaluate(
+        EvalConfig(
+            data_root=str(bench_dir.parent),
+            method="fpfh",
+            missing="skip",
+            out=str(tmp_path / "f"),
+            num_points=(5000,),
+        ),
+        progress=False,
+    )
+    assert s is not None and s["by_points"]["5000"]["mean_std"]["rr"][0] > 0.4
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "lahnet_rs.cli", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_cli_end_to_end_and_errors(setup, tmp_path: Path) -> None:
+    bench, weights = setup
+    r = run_cli(
+        "evaluate",
+        "--data-root",
+        str(bench),
+        "--weights",
+        str(weights),
+        "--out",
+        str(tmp_path / "e"),
+        "--voxel-size",
+        "0.08",
+        "--num-points",
+        "500",
+        "--plots",
+        "--no-progress",
+    )
+    assert r.returncode == 0, r.stderr
+    assert "| points |" in r.stdout and (tmp_path / "e" / "fmr_thresholds.png").is_file()
+    assert (tmp_path / "e" / "recall_vs_points.png").is_file()
+    frag = next(bench.rglob("cloud_bin_*.ply"))
+    r = run_cli(
+        "register",
+        str(frag),
+        str(frag),
+        "--weights",
+        str(weights),
+        "--voxel-size",
+        "0.08",
+        "--num-points",
+        "300",
+        "--json",
+    )
+    assert r.returncode == 0, r.stderr
+    assert np.asarray(json.loads(r.stdout)["transform"]).shape == (4, 4)
+    (tmp_path / "bad.ply").write_bytes(b"not a ply at all")
+    for args in (
+        ("register", str(tmp_path / "bad.ply"), str(frag), "--weights", str(weights)),
+        ("register", str(tmp_path / "nope.ply"), str(frag)),
+        ("evaluate", "--data-root", str(tmp_path / "nothing")),
+    ):
+        r = run_cli(*args)
+        assert r.returncode == 2, (args, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("lahnet: error:"), r.stderr
