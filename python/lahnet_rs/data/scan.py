@@ -35,6 +35,9 @@ class DepthCamera:
     max_range: float = 4.0
     dropout: float = 0.05
     noise: bool = True
+    #: Multiplies the sensor noise: a fragment fused (TSDF) from many frames averages it,
+    #: 3DMatch fuses 50; the generator renders a few views and scales by sqrt(views / 50).
+    noise_scale: float = 1.0
 
     @cached_property
     def rays(self) -> npt.NDArray[np.float32]:
@@ -53,7 +56,8 @@ class DepthCamera:
         keep &= rng.random(depth.shape) >= self.dropout
         z = depth[keep].astype(np.float64)
         if self.noise:
-            z = z + rng.normal(size=z.shape) * (0.0012 + 0.0019 * (z - 0.4) ** 2)
+            sigma = (0.0012 + 0.0019 * (z - 0.4) ** 2) * self.noise_scale
+            z = z + rng.normal(size=z.shape) * sigma
         return (self.rays[keep] * z[:, None]).astype(np.float32)
 
 

@@ -198,7 +198,8 @@ def synth_indoor(
         raise ValueError(f"overlap band must satisfy 0 <= lo < hi <= 1, got {overlap}")
     if pairs < 1:
         raise ValueError(f"pairs must be >= 1, got {pairs}")
-    cam = camera or DepthCamera(noise=noise)
+    # Noise as after fusing 50 frames (3DMatch's TSDF fragments) from the views rendered.
+    cam = camera or DepthCamera(noise=noise, noise_scale=(frames_per_fragment / 50) ** 0.5)
     out = Path(out)
     report = SynthReport(out=out)
     t0 = time.perf_counter()
