@@ -48,3 +48,22 @@ def room() -> np.ndarray:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+#: A very small LAHNet (all parts present) for fast pipeline tests.
+TINY_MODEL = dict(
+    channels=(8, 16, 32, 64),
+    tr_channels=(16, 16, 16, 32),
+    conv1_kernel=3,
+    gt_windows=(16, 8),
+    gt_heads=(2, 2),
+    gt_head_dims=(4, 16),
+    it_window=4,
+    it_heads=2,
+    it_head_dim=16,
+)
+
+
+@pytest.fixture(scope="session")
+def tiny_model() -> dict:
+    return dict(TINY_MODEL)

@@ -17,21 +17,9 @@ from lahnet_rs.data import ThreeDMatchBenchmark, synth_indoor
 from lahnet_rs.data.scan import DepthCamera
 from lahnet_rs.evaluate import EvalConfig, evaluate, threshold_curves
 
-TINY = dict(
-    channels=(8, 16, 32, 64),
-    tr_channels=(16, 16, 16, 32),
-    conv1_kernel=3,
-    gt_windows=(16, 8),
-    gt_heads=(2, 2),
-    gt_head_dims=(4, 16),
-    it_window=4,
-    it_heads=2,
-    it_head_dim=16,
-)
-
 
 @pytest.fixture(scope="module")
-def setup(tmp_path_factory) -> tuple[Path, Path]:
+def setup(tmp_path_factory, tiny_model) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("eval")
     synth_indoor(
         root / "bench",
@@ -42,7 +30,7 @@ def setup(tmp_path_factory) -> tuple[Path, Path]:
         fragments_per_scene=6,
     )
     torch.manual_seed(0)
-    lr.LAHNet(**TINY).save(root / "tiny")
+    lr.LAHNet(**tiny_model).save(root / "tiny")
     return root / "bench", root / "tiny"
 
 

@@ -12,18 +12,6 @@ import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
 
-TINY = dict(
-    channels=(8, 16, 32, 64),
-    tr_channels=(16, 16, 16, 32),
-    conv1_kernel=3,
-    gt_windows=(16, 8),
-    gt_heads=(2, 2),
-    gt_head_dims=(4, 16),
-    it_window=4,
-    it_heads=2,
-    it_head_dim=16,
-)
-
 
 @pytest.fixture(scope="module")
 def real_pairs(real_dir: Path):
@@ -59,12 +47,12 @@ def test_icp_refines_a_perturbed_pose(real_pairs) -> None:
         lr.icp(s, t, start, max_distance=0)
 
 
-def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path) -> None:
+def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path, tiny_model) -> None:
     import torch
 
     room = lr.data.synthetic_room(30_000, seed=2)
     torch.manual_seed(0)
-    model = lr.LAHNet(**TINY)
+    model = lr.LAHNet(**tiny_model)
     a = lr.register(room, room + 0.01, model=model, voxel_size=0.08, num_points=500)
     b = lr.register(room, room + 0.01, model=model, voxel_size=0.08, num_points=500)
     np.testing.assert_array_equal(a.transform, b.transform)
@@ -82,7 +70,7 @@ def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path) -> None:
         lr.register(room, room)
 
 
-def test_register_cli_json(tmp_path: Path, capsys) -> None:
+def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:
     import torch
 
     from lahnet_rs.cli import main
@@ -92,7 +80,7 @@ def test_register_cli_json(tmp_path: Path, capsys) -> None:
     write_points(tmp_path / "a.ply", room)
     write_points(tmp_path / "b.pcd", room + 0.02)
     torch.manual_seed(0)
-    lr.LAHNet(**TINY).save(tmp_path / "m")
+    lr.LAHNet(**tiny_model).save(tmp_path / "m")
     args = [
         "register",
         str(tmp_path / "a.ply"),

@@ -40,3 +40,12 @@ def integer(value: Any, name: str, *, minimum: int, maximum: int | None = None) 
         bound = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
         raise ValueError(f"{name} must be {bound}, got {value}")
     return value
+
+
+def known_keys(cls: Any, d: dict[str, Any], what: str) -> None:
+    """Raises for keys of ``d`` that are not fields of the dataclass ``cls``."""
+    from dataclasses import fields
+
+    unknown = set(d) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"unknown {what} keys: {sorted(unknown)}")

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ._progress import progress_bar
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import ransac
@@ -371,7 +372,7 @@ def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any] | None
     i, n = cfg.shard
     mine = [p for p in pairs if p.key % n == i and not (out / "pairs" / f"{p.key}.json").is_file()]
     feats = Features(cfg) if mine else None
-    bar = _bar(progress, len(mine))
+    bar = progress_bar(progress, total=len(mine), desc="pairs")
     for p in mine:
         assert feats is not None
         row = evaluate_pair(cfg, p, feats)
@@ -385,22 +386,6 @@ def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any] | None
         return None
     rows = [json.loads(d.read_text()) for d in done]
     return write_outputs(cfg, rows)
-
-
-def _bar(enabled: bool, total: int) -> Any:
-    if enabled:
-        try:
-            from tqdm import tqdm
-
-            return tqdm(total=total, desc="pairs", dynamic_ncols=True)
-        except ImportError:
-            pass
-
-    class _Null:
-        def update(self, _: int) -> None: ...
-        def close(self) -> None: ...
-
-    return _Null()
 
 
 def threshold_curves(

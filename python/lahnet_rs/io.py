@@ -67,15 +67,8 @@ def read_npz(path: PathLike) -> npt.NDArray[np.float32]:
 
 
 def read_kitti_bin(path: PathLike) -> npt.NDArray[np.float32]:
-    """A KITTI velodyne scan: float32 records (x, y, z, reflectance)."""
-    path = Path(path)
-    size = path.stat().st_size
-    if size % 16:
-        raise ValueError(
-            f"{path}: size {size} bytes is not a whole number of 16-byte KITTI records"
-        )
-    raw = np.fromfile(path, dtype="<f4")
-    return np.ascontiguousarray(raw.reshape(-1, 4)[:, :3])
+    """A KITTI velodyne scan: float32 records (x, y, z, reflectance); x, y, z only."""
+    return np.ascontiguousarray(read_kitti_scan(path)[:, :3])
 
 
 def read_kitti_scan(path: PathLike) -> npt.NDArray[np.float32]:

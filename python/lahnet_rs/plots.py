@@ -19,6 +19,14 @@ def _pyplot() -> Any:
     return plt
 
 
+def _save(plt: Any, fig: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def _thin(points: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
     if len(points) <= n:
         return points
@@ -55,11 +63,7 @@ def registration_overlay(
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def threshold_figure(curves: dict[str, Any], path: str | Path, *, label: str = "") -> Path:
@@ -78,11 +82,7 @@ def threshold_figure(curves: dict[str, Any], path: str | Path, *, label: str = "
     if label:
         a.legend()
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)
 
 
 def recall_vs_points(summary: dict[str, Any], path: str | Path, *, metric: str = "rr") -> Path:
@@ -97,8 +97,4 @@ def recall_vs_points(summary: dict[str, Any], path: str | Path, *, metric: str =
     ax.set_ylabel(f"{metric.upper()} (%)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, path)

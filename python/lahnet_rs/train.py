@@ -22,13 +22,15 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from ._progress import progress_bar
+from ._validate import known_keys
 from .correspond import mutual_matches
 from .data.collate import PairDataset, PairSample, collate_pairs
 from .data.selfsup import ScanCrop, scan_crops
@@ -80,10 +82,7 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown training config keys: {sorted(unknown)}")
+        known_keys(cls, d, "training config")
         cfg = cls(**d)
         for name in ("data", "self_supervised"):
             v = getattr(cfg, name)
@@ -414,7 +413,6 @@ class Trainer:
                 self._tb = SummaryWriter(str(self.out / "tb"))
             except ImportError:
                 pass
-        bar_cls = _progress_bar(cfg.progress and self.rank == 0)
         while self.state["epoch"] < cfg.epochs:
             epoch = self.state["epoch"]
             self.dataset.set_epoch(epoch)
@@ -423,7 +421,12 @@ class Trainer:
                 batches = batches[: cfg.max_steps_per_epoch]
             done = self.state["step"]
             self.model.train()
-            bar = bar_cls(total=len(batches), initial=done, desc=f"epoch {epoch + 1}/{cfg.epochs}")
+            bar = progress_bar(
+                cfg.progress and self.rank == 0,
+                total=len(batches),
+                initial=done,
+                desc=f"epoch {epoch + 1}/{cfg.epochs}",
+            )
             t0 = time.perf_counter()
             for k, samples in enumerate(self._loader(batches[done:]), start=done):
                 m = self.step(samples, epoch, k)
@@ -485,24 +488,6 @@ class Trainer:
             state = load_file(str(best))
             model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
         return model.save(self.out / "model")
-
-
-def _progress_bar(enabled: bool) -> Any:
-    if enabled:
-        try:
-            from tqdm import tqdm
-
-            return lambda **kw: tqdm(file=sys.stderr, dynamic_ncols=True, **kw)
-        except ImportError:
-            pass
-
-    class _Null:
-        def __init__(self, **_: Any) -> None: ...
-        def update(self, _: int) -> None: ...
-        def set_postfix(self, **_: Any) -> None: ...
-        def close(self) -> None: ...
-
-    return _Null
 
 
 def train(cfg: TrainConfig, *, resume: bool = False) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .._validate import known_keys
 from ..geometry import DEFAULT_SCHEME, voxelize
 from .attention import GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
@@ -72,10 +73,7 @@ class LAHNetConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LAHNetConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown LAHNet config keys: {sorted(unknown)}")
+        known_keys(cls, d, "LAHNet config")
         return cls(**d)
 
     @property
