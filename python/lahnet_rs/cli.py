@@ -45,7 +45,10 @@ def demo(args: argparse.Namespace) -> int:
         radius = 100 * float(np.mean(win.rms_radius(voxels)))
         label = f"{scheme} (default)" if scheme == DEFAULT_SCHEME else scheme
         print(f"  {label:<22}{win.num_windows:>8}{radius:>17.1f}{elapsed:>11.1f}")
-    print("registration needs the LAHNet network, which this version does not ship yet.")
+    print(
+        "registration: default weights are not bundled yet; train a model with `lahnet train` "
+        "(docs/training.md), then `lahnet register SRC TGT --weights OUT/model`."
+    )
     return 0
 
 
