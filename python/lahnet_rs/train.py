@@ -303,6 +303,10 @@ class Trainer:
             positive_radius=cfg.positive_radius,
             seed=cfg.seed,
         )
+        if len(self.dataset) < cfg.batch_size:
+            raise ValueError(
+                f"{len(self.dataset)} training pairs cannot fill a batch of {cfg.batch_size}"
+            )
         self.val = ThreeDMatchBenchmark(cfg.val, cfg.benchmark) if cfg.val else None
         self.state: dict[str, Any] = {"epoch": 0, "step": 0, "best_fmr": -1.0, "history": []}
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.amp == "fp16")
