@@ -465,8 +465,9 @@ class Trainer:
                         "time": time.time(),
                     }
                 )
-                if fmr > self.state["best_fmr"]:
-                    self.state["best_fmr"] = fmr
+                # Best by FMR, ties (common early on, when FMR is 0) broken by inlier ratio.
+                if (fmr, ir) > (self.state["best_fmr"], self.state.get("best_ir", -1.0)):
+                    self.state.update(best_fmr=fmr, best_ir=ir)
                     self._save(BEST)
             self._save(CHECKPOINT)
         return self.export()
