@@ -180,6 +180,11 @@ def test_self_supervised_mixes_with_labelled_pairs(data: Path, tmp_path: Path) -
         Trainer(config(data, tmp_path / "x", self_supervised=[str(tmp_path / "empty")]))
 
 
+def test_batch_larger_than_the_data_is_refused(data: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="cannot fill a batch"):
+        Trainer(config(data, tmp_path / "big", batch_size=8))
+
+
 def test_train_cli(data: Path, tmp_path: Path) -> None:
     import json
 
