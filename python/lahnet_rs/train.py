@@ -405,7 +405,28 @@ class Trainer:
             return False
         self.state = load_checkpoint(path, self.model, self.opt, self.sched)
         self.state.pop("model_config", None)
+        self._trim_log()
         return True
+
+    def _trim_log(self) -> None:
+        """Drops log rows written after the checkpoint (they will be written again)."""
+        path = self.out / "metrics.csv"
+        if self.rank or not path.is_file():
+            return
+        resumed = self._global_step(self.state["epoch"], self.state["step"])
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            cols = reader.fieldnames or []
+            rows = [
+                r
+                for r in reader
+                if (r["loss"] == "" and int(r["epoch"]) <= self.state["epoch"])
+                or (r["loss"] != "" and int(r["step"]) < resumed)
+            ]
+        with open(path, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols)
+            w.writeheader()
+            w.writerows(rows)
 
     def fit(self) -> Path:
         cfg = self.cfg
