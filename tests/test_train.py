@@ -97,6 +97,14 @@ def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch) -
     ]
     model = lr.load_model(tmp_path / "b" / "model")
     assert model.config.channels == (8, 16, 32, 64)
+    from lahnet_rs.train import export_checkpoint
+
+    path = export_checkpoint(tmp_path / "b" / "checkpoint.safetensors", tmp_path / "last")
+    last = weights(path)
+    ck = weights(tmp_path / "b" / "checkpoint.safetensors")
+    assert all(torch.equal(last[k], ck[f"model.{k}"]) for k in last)
+    with pytest.raises(ValueError, match="cannot read checkpoint"):
+        export_checkpoint(tmp_path / "b" / "metrics.csv", tmp_path / "x")
 
 
 def _free_port() -> int:

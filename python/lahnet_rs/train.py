@@ -516,6 +516,22 @@ class Trainer:
         return model.save(self.out / "model")
 
 
+def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """The weights of a checkpoint (``checkpoint.safetensors`` or ``best.safetensors``) as a
+    model file pair ``out.safetensors`` + ``out.json`` for :func:`lahnet_rs.load_model`."""
+    from safetensors import safe_open
+
+    try:
+        with safe_open(str(checkpoint), framework="pt") as f:
+            meta = json.loads(f.metadata()["state"])
+            state = {k[6:]: f.get_tensor(k) for k in f.keys() if k.startswith("model.")}  # noqa: SIM118
+    except Exception as e:
+        raise ValueError(f"cannot read checkpoint {checkpoint}: {e}") from None
+    model = LAHNet(LAHNetConfig.from_dict(meta["model_config"]))
+    model.load_state_dict(state)
+    return model.save(out)
+
+
 def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
     """Trains and exports; returns the path of the exported weights."""
     trainer = Trainer(cfg)
