@@ -524,7 +524,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     try:
         with safe_open(str(checkpoint), framework="pt") as f:
             meta = json.loads(f.metadata()["state"])
-            state = {k[6:]: f.get_tensor(k) for k in f.keys() if k.startswith("model.")}  # noqa: SIM118
+            state = {k[6:]: f.get_tensor(k) for k in f.keys() if k.startswith("model.")}
     except Exception as e:
         raise ValueError(f"cannot read checkpoint {checkpoint}: {e}") from None
     model = LAHNet(LAHNetConfig.from_dict(meta["model_config"]))
