@@ -235,13 +235,15 @@ def load_checkpoint(
 @torch.no_grad()
 def validation_fmr(
     model: LAHNet, bench: ThreeDMatchBenchmark, cfg: TrainConfig, device: torch.device
-) -> tuple[float, float]:
-    """(FMR, mean inlier ratio) over the first ``val_pairs`` pairs: ``val_points`` random
-    source voxels, their nearest target feature (non-mutual, as FCGF), inliers within tau1
-    under the ground truth, FMR = share of pairs with IR > tau2."""
+) -> tuple[float, float, float]:
+    """(FMR, mean inlier ratio, mean mutual share) over the first ``val_pairs`` pairs:
+    ``val_points`` random source voxels, their nearest target feature (non-mutual, as FCGF),
+    inliers within tau1 under the ground truth, FMR = share of pairs with IR > tau2. The
+    mutual share (sampled voxels whose match is mutual) exposes collapsed, "hub" features,
+    which starve RANSAC of correspondences while IR still looks fine."""
     was = model.training
     model.eval()
-    irs = []
+    irs, mutual = [], []
     try:
         for k in range(min(cfg.val_pairs, len(bench))):
             p = bench[k]
@@ -258,9 +260,10 @@ def validation_fmr(
             src = pts[0][sel[nn[:, 0]]] @ p.transform[:3, :3].T + p.transform[:3, 3]
             d = np.linalg.norm(src - pts[1][nn[:, 1]], axis=1)
             irs.append(float((d < cfg.tau1).mean()))
+            mutual.append(len(mutual_matches(fp[sel], fq, mutual=True)) / len(sel))
     finally:
         model.train(was)
-    return float(np.mean(np.array(irs) > cfg.tau2)), float(np.mean(irs))
+    return float(np.mean(np.array(irs) > cfg.tau2)), float(np.mean(irs)), float(np.mean(mutual))
 
 
 # -- training -----------------------------------------------------------------------------
@@ -382,6 +385,7 @@ class Trainer:
             "pairs_per_s",
             "val_fmr",
             "val_ir",
+            "val_mutual",
             "time",
         ]
         new = not path.exists()
@@ -391,7 +395,7 @@ class Trainer:
                 w.writeheader()
             w.writerow({c: row.get(c, "") for c in cols})
         if self._tb is not None:
-            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "lr"):
+            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "val_mutual", "lr"):
                 if k in row:
                     self._tb.add_scalar(k, row[k], row["step"])
 
@@ -475,14 +479,17 @@ class Trainer:
             self.sched.step()
             self.state.update(epoch=epoch + 1, step=0)
             if self.val is not None and self.rank == 0:
-                fmr, ir = validation_fmr(self.model, self.val, cfg, self.device)
-                self.state["history"].append({"epoch": epoch + 1, "val_fmr": fmr, "val_ir": ir})
+                fmr, ir, mut = validation_fmr(self.model, self.val, cfg, self.device)
+                self.state["history"].append(
+                    {"epoch": epoch + 1, "val_fmr": fmr, "val_ir": ir, "val_mutual": mut}
+                )
                 self._log(
                     {
                         "epoch": epoch + 1,
                         "step": self._global_step(epoch + 1, 0),
                         "val_fmr": fmr,
                         "val_ir": ir,
+                        "val_mutual": mut,
                         "time": time.time(),
                     }
                 )
