@@ -73,8 +73,9 @@ class PairDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.pairs)
 
-    def _prepare(self, pts: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, GeometryPlan]:
-        centre = pts.mean(axis=0)
+    def _prepare(
+        self, pts: np.ndarray, rot: np.ndarray, centre: np.ndarray
+    ) -> tuple[np.ndarray, GeometryPlan]:
         moved = ((pts - centre) @ rot.T).astype(np.float32)
         coords, index = voxelize(moved, self.voxel_size)
         return moved[index], self.plan(coords)
@@ -93,8 +94,8 @@ class PairDataset(torch.utils.data.Dataset):
         a0, a1 = np.eye(4), np.eye(4)  # x' = R (x - c)
         a0[:3, :3], a0[:3, 3] = r0, -r0 @ c0
         a1[:3, :3], a1[:3, 3] = r1, -r1 @ c1
-        s, sp = self._prepare(src, r0)
-        t, tp = self._prepare(tgt, r1)
+        s, sp = self._prepare(src, r0, c0)
+        t, tp = self._prepare(tgt, r1, c1)
         transform = a1 @ gt @ np.linalg.inv(a0)
         pos = radius_pairs(s, t, self.radius, transform)
         return PairSample(s, t, sp, tp, pos, transform)

@@ -180,16 +180,15 @@ def _cat_maps(
 ) -> KernelMap:
     if len(maps) == 1:
         return maps[0].to(device)
+    # Every pair tagged with its offset, clouds in order, then one stable sort by offset:
+    # within an offset the pairs stay grouped by cloud and ordered by output, as per cloud.
     k = maps[0].volume
-    ins, outs, ptr = [], [], [0]
-    for o in range(k):
-        for b, m in enumerate(maps):
-            s, e = m.ptr[o], m.ptr[o + 1]
-            ins.append(m.input[s:e] + in_ptr[b])
-            outs.append(m.output[s:e] + out_ptr[b])
-        ptr.append(ptr[-1] + sum(m.ptr[o + 1] - m.ptr[o] for m in maps))
-    cat_in = np.concatenate(ins) if ins else np.zeros(0, np.int64)
-    cat_out = np.concatenate(outs) if outs else np.zeros(0, np.int64)
+    offset = np.concatenate([np.repeat(np.arange(k), np.diff(m.ptr)) for m in maps])
+    order = np.argsort(offset, kind="stable")
+    cat_in = np.concatenate([m.input + in_ptr[b] for b, m in enumerate(maps)])[order]
+    cat_out = np.concatenate([m.output + out_ptr[b] for b, m in enumerate(maps)])[order]
+    counts = np.bincount(offset, minlength=k)
+    ptr = [0, *np.cumsum(counts).tolist()]
     return KernelMap(
         kernel_size=maps[0].kernel_size,
         input=torch.from_numpy(cat_in).to(device),
