@@ -12,7 +12,7 @@ from lahnet_rs.cli import main
 
 
 def test_demo_voxelises_and_partitions(capsys):
-    assert main(["demo", "--points", "40000"]) == 0
+    assert main(["demo", "--windows", "--points", "40000"]) == 0
     out = capsys.readouterr().out
     assert "voxel_downsample(0.025 m): 40000 ->" in out
     for scheme in lr.SCHEMES:
@@ -21,7 +21,7 @@ def test_demo_voxelises_and_partitions(capsys):
 
 
 def test_bad_arguments_give_one_line(capsys):
-    assert main(["demo", "--voxel-size", "-1"]) == 2
+    assert main(["demo", "--windows", "--voxel-size", "-1"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("lahnet: error:") and "voxel_size" in err[0]
 

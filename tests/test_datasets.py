@@ -304,3 +304,23 @@ def test_registration_overlay_png(tmp_path: Path, rng) -> None:
     pts = rng.normal(size=(500, 3))
     out = registration_overlay(pts, pts + 1, np.eye(4), tmp_path / "o.png", title="t")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_world_frame_pairs_have_identity_ground_truth(tmp_path: Path) -> None:
+    from lahnet_rs.correspond import overlap_ratio
+    from lahnet_rs.data.scan import DepthCamera
+    from lahnet_rs.data.synthetic import OVERLAP_RADIUS
+    from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
+
+    cam = DepthCamera(width=160, height=120, fx=131.0, fy=131.0)
+    lr.data.synth_indoor(tmp_path / "w", 3, seed=8, camera=cam, grid=0.04, world_frame=True)
+    lr.data.synth_indoor(tmp_path / "c", 3, seed=8, camera=cam, grid=0.04)
+    world, cam_frame = ThreeDMatchBenchmark(tmp_path / "w"), ThreeDMatchBenchmark(tmp_path / "c")
+    assert len(world) == len(cam_frame) == 3
+    for w, c in zip(world, cam_frame, strict=True):
+        np.testing.assert_array_equal(w.transform, np.eye(4))
+        assert not np.allclose(c.transform, np.eye(4))
+        assert overlap_ratio(w.source, w.target, np.eye(4), OVERLAP_RADIUS) == pytest.approx(
+            w.overlap, abs=1e-3
+        )
+        assert w.overlap == pytest.approx(c.overlap, abs=1e-6)

@@ -11,8 +11,9 @@ import torch
 from lahnet_rs.loss import hardest_contrastive
 
 
-def reference(f0, f1, positives, rng, num_pos, num_neg):
-    """Loops over sampled positives, written from FCGF's description."""
+def reference(f0, f1, positives, rng, num_pos, num_neg, safe=0.0, x0=None, x1=None):
+    """Loops over sampled positives, written from FCGF's description; ``safe`` > 0 skips
+    candidates within that distance of the anchor (points ``x0``, ``x1``)."""
     n0, n1 = len(f0), len(f1)
     sel0 = rng.choice(n0, min(n0, num_neg), replace=False)
     sel1 = rng.choice(n1, min(n1, num_neg), replace=False)
@@ -24,14 +25,18 @@ def reference(f0, f1, positives, rng, num_pos, num_neg):
     for a, b in pos.tolist():
         d = float(((f0[a] - f1[b]) ** 2).sum())
         pos_terms.append(max(d - 0.1, 0.0))
-        dists = [math.sqrt(float(((f0[a] - f1[k]) ** 2).sum()) + 1e-7) for k in sel1]
-        k = int(np.argmin(dists))
-        if (a, int(sel1[k])) not in pos_set:
-            neg0.append(max(1.4 - dists[k], 0.0) ** 2)
-        dists = [math.sqrt(float(((f1[b] - f0[k]) ** 2).sum()) + 1e-7) for k in sel0]
-        k = int(np.argmin(dists))
-        if (int(sel0[k]), b) not in pos_set:
-            neg1.append(max(1.4 - dists[k], 0.0) ** 2)
+        far = [k for k in sel1 if not safe or np.linalg.norm(x0[a] - x1[k]) >= safe]
+        dists = [math.sqrt(float(((f0[a] - f1[k]) ** 2).sum()) + 1e-7) for k in far]
+        if dists:
+            k = int(np.argmin(dists))
+            if (a, int(far[k])) not in pos_set:
+                neg0.append(max(1.4 - dists[k], 0.0) ** 2)
+        far = [k for k in sel0 if not safe or np.linalg.norm(x1[b] - x0[k]) >= safe]
+        dists = [math.sqrt(float(((f1[b] - f0[k]) ** 2).sum()) + 1e-7) for k in far]
+        if dists:
+            k = int(np.argmin(dists))
+            if (int(far[k]), b) not in pos_set:
+                neg1.append(max(1.4 - dists[k], 0.0) ** 2)
     mean = lambda v: sum(v) / len(v) if v else 0.0  # noqa: E731
     p = mean(pos_terms)
     n = (mean(neg0) + mean(neg1)) / 2
@@ -53,6 +58,31 @@ def test_matches_reference(num_pos: int) -> None:
     assert float(got.loss) == pytest.approx(want[0], rel=1e-9)
     assert float(got.pos) == pytest.approx(want[1], rel=1e-9)
     assert float(got.neg) == pytest.approx(want[2], rel=1e-9)
+
+
+def test_safe_radius_matches_reference() -> None:
+    g = np.random.default_rng(1)
+    f0 = torch.nn.functional.normalize(torch.randn(40, 8, dtype=torch.float64), dim=1)
+    f1 = torch.nn.functional.normalize(torch.randn(30, 8, dtype=torch.float64), dim=1)
+    x0, x1 = g.uniform(0, 1, (40, 3)), g.uniform(0, 1, (30, 3))
+    positives = np.stack([g.integers(0, 40, 25), g.integers(0, 30, 25)], 1)
+    args = (f0, f1, positives)
+    for safe in (0.3, 5.0):  # 5.0: every candidate is "near", no negative term at all
+        got = hardest_contrastive(
+            *args, np.random.default_rng(7), num_neg=12, safe_radius=safe, points=(x0, x1)
+        )
+        want = reference(
+            f0.numpy(), f1.numpy(), positives, np.random.default_rng(7), 1024, 12, safe, x0, x1
+        )
+        assert float(got.loss) == pytest.approx(want[0], rel=1e-9)
+        assert float(got.neg) == pytest.approx(want[2], rel=1e-9, abs=1e-12)
+    plain = hardest_contrastive(*args, np.random.default_rng(7), num_neg=12)
+    near = hardest_contrastive(
+        *args, np.random.default_rng(7), num_neg=12, safe_radius=0.3, points=(x0, x1)
+    )
+    assert float(near.neg) != float(plain.neg)
+    with pytest.raises(ValueError, match="points"):
+        hardest_contrastive(*args, np.random.default_rng(7), safe_radius=0.3)
 
 
 def test_gradients_and_perfect_features() -> None:

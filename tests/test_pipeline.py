@@ -66,8 +66,20 @@ def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path, tiny_mode
         lr.register(room, room, model=model, num_points=2)
     with pytest.raises(TypeError, match="model"):
         lr.register(room, room, model=3)
-    with pytest.raises(ValueError, match="default weights"):
-        lr.register(room, room)
+
+
+def test_register_defaults_to_the_models_voxel_size(tmp_path: Path, tiny_model) -> None:
+    from lahnet_rs.pipeline import model_voxel_size
+
+    room = lr.data.synthetic_room(20_000, seed=4)
+    model = lr.LAHNet(**tiny_model, voxel_size=0.12)
+    model.save(tmp_path / "m")
+    assert model_voxel_size(str(tmp_path / "m")) == 0.12
+    assert model_voxel_size(lr.LAHNet(**tiny_model)) == 0.025  # untrained: says nothing
+    reg = lr.register(room, room, model=str(tmp_path / "m"), num_points=10**6)
+    assert len(reg.source_points) == len(lr.voxel_downsample(room, 0.12))
+    reg = lr.register(room, room, model=model, voxel_size=0.2, num_points=10**6)
+    assert len(reg.source_points) == len(lr.voxel_downsample(room, 0.2))
 
 
 def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:

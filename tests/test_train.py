@@ -64,8 +64,11 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
     return load_file(str(path))
 
 
-def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch) -> None:
-    cfg = dict(val=str(data), val_pairs=2, checkpoint_every=1)
+@pytest.mark.parametrize("opt", ["sgd", "adam"])
+def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch, opt: str) -> None:
+    cfg = dict(val=str(data), val_pairs=2, checkpoint_every=1, optimizer=opt)
+    if opt == "adam":  # moments and step count travel in the checkpoint too
+        cfg.update(lr=1e-3, momentum=0.9, safe_radius=0.2)
     Trainer(config(data, tmp_path / "a", **cfg)).fit()
     calls = {"n": 0}
     real_step = Trainer.step
@@ -239,3 +242,56 @@ def test_train_cli(data: Path, tmp_path: Path) -> None:
     assert lr.load_model(out / "model").config.seed == 3
     assert main(["train", "--config", str(cfg), "--out", str(out), "--epochs", "1"]) == 2
     assert main(["train", "--data", str(data), "--set", "nonsense=1"]) == 2
+
+
+def test_short_training_raises_held_out_fmr(tmp_path: Path) -> None:
+    """Forty steps on four pairs make the loss fall and lift FMR on held-out pairs of other
+    rooms well above the untrained network's. The pairs are written in the room's frame
+    (identity ground truth) so that learning is not held up by rotation invariance, which
+    takes far longer than a test may (docs/training.md); there even an untrained network
+    reaches IR 5 %, so FMR is counted at tau2 = 10 %."""
+    from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
+    from lahnet_rs.train import validation_fmr
+
+    train, val = tmp_path / "train", tmp_path / "val"
+    cam = DepthCamera(width=320, height=240, fx=262.5, fy=262.5)
+    synth_indoor(train, 4, seed=31, camera=cam, grid=0.03, world_frame=True)
+    synth_indoor(val, 4, seed=32, camera=cam, grid=0.03, world_frame=True)
+    cfg = TrainConfig.from_dict(
+        dict(
+            data=[str(train)],
+            val_pairs=4,
+            val_points=2000,
+            tau2=0.1,
+            out=str(tmp_path / "run"),
+            epochs=20,
+            batch_size=2,
+            voxel_size=0.06,
+            rotation_deg=0,
+            optimizer="adam",
+            lr=1e-3,
+            momentum=0.9,
+            progress=False,
+            model={
+                "channels": [16, 32, 64, 128],
+                "tr_channels": [32, 32, 32, 64],
+                "conv1_kernel": 5,
+                "group_transformer": False,
+                "interaction_transformer": False,
+            },
+        )
+    )
+    trainer = Trainer(cfg)
+    bench = ThreeDMatchBenchmark(val)
+    fmr0, ir0, _ = validation_fmr(trainer.model, bench, cfg, trainer.device)
+    trainer.fit()
+    with open(tmp_path / "run" / "metrics.csv") as f:
+        losses = [float(r["loss"]) for r in csv.DictReader(f)]
+    fmr1, ir1, _ = validation_fmr(trainer.model, bench, cfg, trainer.device)
+    print(
+        f"loss {np.mean(losses[:4]):.3f} -> {np.mean(losses[-4:]):.3f}; held-out FMR "
+        f"{fmr0:.2f} -> {fmr1:.2f}, IR {ir0:.3f} -> {ir1:.3f}"
+    )
+    assert np.mean(losses[-4:]) < 0.8 * np.mean(losses[:4])
+    assert ir1 > 1.6 * ir0
+    assert fmr1 >= 0.75 and fmr1 >= fmr0 + 0.5

@@ -21,18 +21,67 @@ def _ms(start: float) -> float:
 
 
 def demo(args: argparse.Namespace) -> int:
+    """Register a generated pair with the bundled weights; print the error against its truth."""
+    import tempfile
+
+    from .data.scan import DepthCamera
+    from .data.synthetic import synth_indoor
+    from .data.threedmatch import ThreeDMatchBenchmark
+    from .metrics import rre, rte
+    from .pipeline import register
+
+    if args.windows:
+        return windows_demo(args)
+    print(f"lahnet {__version__} demo: {get_num_threads()} threads")
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        # Half-resolution camera, four views: a few seconds instead of a full scene's ten.
+        cam = DepthCamera(width=320, height=240, fx=262.5, fy=262.5, noise_scale=0.75)
+        synth_indoor(
+            tmp,
+            1,
+            overlap=(0.4, 1.0),
+            seed=args.seed,
+            grid=0.02,
+            fragments_per_scene=4,
+            camera=cam,
+        )
+        pair = ThreeDMatchBenchmark(tmp)[0]
+        src, tgt, gt = pair.source, pair.target, pair.transform
+    print(
+        f"generated a synthetic indoor pair (seed {args.seed}): {len(src)} and {len(tgt)} "
+        f"points, overlap {pair.overlap:.2f}, in {time.perf_counter() - t:.1f} s"
+    )
+    reg = register(
+        src, tgt, model=args.weights, voxel_size=args.voxel_size, seed=args.seed, refine=True
+    )
+    rot, trans = rre(reg.transform, gt), rte(reg.transform, gt)
+    print("estimated transform (source -> target):")
+    for row in reg.transform:
+        print("  " + " ".join(f"{v:10.4f}" for v in row))
+    print(
+        f"error against the ground truth: rotation {rot:.2f} deg, translation "
+        f"{100 * trans:.1f} cm -> {'correct' if rot < 5 and trans < 0.1 else 'WRONG'} "
+        "(RRE < 5 deg, RTE < 10 cm)"
+    )
+    print(
+        f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}; "
+        + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
+    )
+    return 0
+
+
+def windows_demo(args: argparse.Namespace) -> int:
     """Voxelise a generated room and partition it into windows with every scheme."""
     pts = synthetic_room(args.points, seed=args.seed)
+    size = 0.025 if args.voxel_size is None else args.voxel_size
     print(
         f"lahnet {__version__} demo: synthetic room (seed {args.seed}), {len(pts)} points, "
         f"{get_num_threads()} threads"
     )
     t = time.perf_counter()
-    voxels = voxel_downsample(pts, args.voxel_size)
-    print(
-        f"voxel_downsample({args.voxel_size} m): {len(pts)} -> {len(voxels)} voxels "
-        f"in {_ms(t):.1f} ms"
-    )
+    voxels = voxel_downsample(pts, size)
+    print(f"voxel_downsample({size} m): {len(pts)} -> {len(voxels)} voxels in {_ms(t):.1f} ms")
     print(
         f"partition into windows of {args.window_size} points "
         f"(RMS radius: distance of a window's points to its centroid):"
@@ -45,10 +94,6 @@ def demo(args: argparse.Namespace) -> int:
         radius = 100 * float(np.mean(win.rms_radius(voxels)))
         label = f"{scheme} (default)" if scheme == DEFAULT_SCHEME else scheme
         print(f"  {label:<22}{win.num_windows:>8}{radius:>17.1f}{elapsed:>11.1f}")
-    print(
-        "registration: default weights are not bundled yet; train a model with `lahnet train` "
-        "(docs/training.md), then `lahnet register SRC TGT --weights OUT/model`."
-    )
     return 0
 
 
@@ -216,11 +261,13 @@ def _parser() -> argparse.ArgumentParser:
         help="threads of the Rust core (0 = RAYON_NUM_THREADS or all CPUs)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="run the pipeline on a generated scene")
-    p.add_argument("--points", type=int, default=200_000, help="points in the generated room")
-    p.add_argument("--voxel-size", type=float, default=0.025, help="voxel size (m)")
-    p.add_argument("--window-size", type=int, default=128, help="points per window")
-    p.add_argument("--seed", type=int, default=0, help="seed of the scene and the hashes")
+    p = sub.add_parser("demo", help="register a generated pair with the bundled weights")
+    p.add_argument("--seed", type=int, default=0, help="seed of the generated scene")
+    p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
+    p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
+    p.add_argument("--windows", action="store_true", help="show the window partitions instead")
+    p.add_argument("--points", type=int, default=200_000, help="points in the room (--windows)")
+    p.add_argument("--window-size", type=int, default=128, help="points per window (--windows)")
     p.set_defaults(func=demo)
     p = sub.add_parser("synth", help="generate a synthetic benchmark (3DMatch or KITTI layout)")
     p.add_argument("--out", required=True, help="output folder")
@@ -242,7 +289,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("source", help="source cloud (.ply, .pcd, .npy, .npz, .pth, .bin)")
     p.add_argument("target", help="target cloud")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save / lahnet train")
-    p.add_argument("--voxel-size", type=float, default=0.025)
+    p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
     p.add_argument("--num-points", type=int, default=5000, help="sampled voxels per cloud")
     p.add_argument("--icp", action="store_true", help="refine with point-to-point ICP")
     p.add_argument("--device", default=None, help="torch device for the network (cpu, cuda)")
@@ -257,7 +304,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--benchmarks-dir", help="folder holding 3DMatch/ and 3DLoMatch/ gt files")
     p.add_argument("--method", choices=("lahnet", "fpfh"), default="lahnet")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
-    p.add_argument("--voxel-size", type=float, help="default 0.025 (0.3 on KITTI)")
+    p.add_argument(
+        "--voxel-size", type=float, help="default: the model's (else 0.025, 0.3 on KITTI)"
+    )
     p.add_argument("--num-points", type=_points_list, default=(5000, 2500, 1000, 500, 250))
     p.add_argument("--out", default="results/eval")
     p.add_argument("--shard", type=_shard, default=(0, 1), help="i/n: this process's share")

@@ -67,7 +67,13 @@ class EvalConfig:
         if not 0 <= i < n:
             raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
         if self.voxel_size is None:
-            self.voxel_size = 0.3 if self.benchmark == "KITTI" else 0.025
+            fallback = 0.3 if self.benchmark == "KITTI" else 0.025
+            if self.method == "lahnet":
+                from .pipeline import model_voxel_size
+
+                self.voxel_size = model_voxel_size(self.weights, fallback)
+            else:
+                self.voxel_size = fallback
         if self.ransac_distance is None:
             self.ransac_distance = 2 * self.voxel_size
         self.num_points = tuple(int(v) for v in self.num_points)

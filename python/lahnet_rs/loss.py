@@ -27,9 +27,11 @@ class LossTerms:
 
 
 def _pdist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """FCGF's L2 ``pdist``: sqrt of the squared distance + 1e-7."""
-    d = (a.unsqueeze(1) - b.unsqueeze(0)).pow(2).sum(-1)
-    return torch.sqrt(d + 1e-7)
+    """FCGF's L2 ``pdist``: sqrt of the squared distance + 1e-7. Expanded as
+    ``|a|^2 + |b|^2 - 2 a.b`` (one matmul): FCGF's broadcast form builds a (P, 256, C)
+    tensor and was half of a CPU training step."""
+    d = a.pow(2).sum(1, keepdim=True) + b.pow(2).sum(1) - 2.0 * (a @ b.T)
+    return torch.sqrt(d.clamp_min(0.0) + 1e-7)
 
 
 def _keys(i: np.ndarray, j: np.ndarray, n: int) -> np.ndarray:
@@ -46,9 +48,17 @@ def hardest_contrastive(
     num_neg: int = 256,
     pos_margin: float = 0.1,
     neg_margin: float = 1.4,
+    safe_radius: float = 0.0,
+    points: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> LossTerms:
     """The loss of one pair: features ``f0`` (N0, C), ``f1`` (N1, C), ``positives`` (P, 2)
-    index pairs into them."""
+    index pairs into them.
+
+    ``safe_radius`` > 0 (with ``points``: both clouds in one frame, source moved by the
+    ground truth) also drops negative candidates closer than it to the anchor, as
+    Predator's and GeoTransformer's losses do: at coarse voxels on small clouds 256 random
+    candidates are dense, and FCGF's rule then demands that voxels just beyond the
+    positive radius be pushed 1.4 apart, against the positive term (0 = FCGF exactly)."""
     positives = np.asarray(positives, dtype=np.int64).reshape(-1, 2)
     if len(positives) == 0:
         raise ValueError("a training pair has no positive correspondences (no overlap?)")
@@ -64,19 +74,33 @@ def hardest_contrastive(
     p0, p1 = f0[i0], f1[i1]
     d01 = _pdist(p0, f1[torch.from_numpy(sel1).to(dev)])
     d10 = _pdist(p1, f0[torch.from_numpy(sel0).to(dev)])
+    if safe_radius > 0:
+        if points is None:
+            raise ValueError("safe_radius needs the points of both clouds")
+        x0, x1 = points
+        near01 = _near(x0[pos[:, 0]], x1[sel1], safe_radius)
+        near10 = _near(x1[pos[:, 1]], x0[sel0], safe_radius)
+        d01 = d01.masked_fill(torch.from_numpy(near01).to(dev), float("inf"))
+        d10 = d10.masked_fill(torch.from_numpy(near10).to(dev), float("inf"))
     d01min, d01ind = d01.min(1)
     d10min, d10ind = d10.min(1)
     n = max(n0, n1)
     pos_keys = _keys(positives[:, 0], positives[:, 1], n)
     neg0 = _keys(pos[:, 0], sel1[d01ind.cpu().numpy()], n)
     neg1 = _keys(sel0[d10ind.cpu().numpy()], pos[:, 1], n)
-    mask0 = torch.from_numpy(~np.isin(neg0, pos_keys)).to(dev)
-    mask1 = torch.from_numpy(~np.isin(neg1, pos_keys)).to(dev)
+    mask0 = torch.from_numpy(~np.isin(neg0, pos_keys)).to(dev) & torch.isfinite(d01min)
+    mask1 = torch.from_numpy(~np.isin(neg1, pos_keys)).to(dev) & torch.isfinite(d10min)
     pos_loss = torch.relu((p0 - p1).pow(2).sum(1) - pos_margin).mean()
     neg_loss0 = torch.relu(neg_margin - d01min[mask0]).pow(2)
     neg_loss1 = torch.relu(neg_margin - d10min[mask1]).pow(2)
     neg_loss = (_mean(neg_loss0) + _mean(neg_loss1)) / 2
     return LossTerms(pos_loss + neg_loss, pos_loss, neg_loss)
+
+
+def _near(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """(len(a), len(b)) mask of pairs closer than ``radius``."""
+    d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * (a @ b.T)
+    return d2 < radius * radius
 
 
 def _mean(x: torch.Tensor) -> torch.Tensor:

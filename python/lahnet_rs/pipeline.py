@@ -146,6 +146,25 @@ def estimate(
     return Registration(transform, corr, s, t, ir, res, refined, timings)
 
 
+def model_voxel_size(model: Any, fallback: float = 0.025) -> float:
+    """The voxel size a model was trained at (its config's ``voxel_size``), read from the
+    JSON alone for a path; ``fallback`` when the config does not say."""
+    import json
+
+    from .model import LAHNet
+    from .model.lahnet import _base
+
+    if isinstance(model, LAHNet):
+        v = model.config.voxel_size
+    else:
+        path = WEIGHTS / "default" if isinstance(model, str) and model == "default" else model
+        try:
+            v = json.loads(_base(path).with_suffix(".json").read_text())["config"]["voxel_size"]
+        except (OSError, ValueError, KeyError, TypeError):
+            v = None  # resolve_model reports unreadable files
+    return float(v) if v else fallback
+
+
 def resolve_model(model: Any, device: Any = None) -> Any:
     """``"default"`` (the bundled weights), a path saved by ``LAHNet.save``, or a model."""
     from .model import LAHNet, load_model
@@ -170,7 +189,7 @@ def register(
     target: Any,
     *,
     model: Any = "default",
-    voxel_size: float = 0.025,
+    voxel_size: float | None = None,
     num_points: int = 5000,
     mutual: bool = True,
     ransac: dict[str, Any] | None = None,
@@ -180,6 +199,7 @@ def register(
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
+    ``voxel_size`` defaults to the one the model was trained at (2.5 cm if it does not say);
     ``ransac`` overrides :func:`estimate`'s RANSAC settings (distance defaults to 2 voxels);
     ``refine`` adds point-to-point ICP on the voxelised clouds; ``device`` runs the network
     there (``"cuda"`` when asked and available).
@@ -188,9 +208,10 @@ def register(
 
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
-    size = positive_float(voxel_size, "voxel_size")
     n = integer(num_points, "num_points", minimum=3)
     net = resolve_model(model, device)
+    size = model_voxel_size(net) if voxel_size is None else voxel_size
+    size = positive_float(size, "voxel_size")
     t0 = time.perf_counter()
     sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
     t_feat = time.perf_counter() - t0

@@ -57,6 +57,7 @@ class TrainConfig:
     out: str = "runs/lahnet"
     epochs: int = 100
     batch_size: int = 4
+    optimizer: str = "sgd"  # sgd (FCGF's recipe) | adam | adamw (momentum = beta1)
     lr: float = 0.1
     momentum: float = 0.8
     weight_decay: float = 1e-4
@@ -68,6 +69,7 @@ class TrainConfig:
     num_neg: int = 256
     pos_margin: float = 0.1
     neg_margin: float = 1.4
+    safe_radius: float = 0.0  # m; > 0 drops negative candidates this close (loss.py)
     val_points: int = 5000
     tau1: float = 0.1
     tau2: float = 0.05
@@ -90,6 +92,8 @@ class TrainConfig:
         cfg.self_supervised_overlap = tuple(cfg.self_supervised_overlap)  # type: ignore[assignment]
         if cfg.amp not in ("none", "bf16", "fp16"):
             raise ValueError(f"amp must be none, bf16 or fp16, got {cfg.amp!r}")
+        if cfg.optimizer not in ("sgd", "adam", "adamw"):
+            raise ValueError(f"optimizer must be sgd, adam or adamw, got {cfg.optimizer!r}")
         if cfg.data_format not in ("benchmark", "fcgf", "kitti"):
             raise ValueError(
                 f"data_format must be benchmark, fcgf or kitti, got {cfg.data_format!r}"
@@ -199,9 +203,9 @@ def save_checkpoint(
     tensors = {f"model.{k}": v for k, v in model.state_dict().items()}
     params = [p for g in opt.param_groups for p in g["params"]]
     for i, p in enumerate(params):
-        buf = opt.state.get(p, {}).get("momentum_buffer")
-        if buf is not None:
-            tensors[f"optim.{i}"] = buf
+        for key, value in opt.state.get(p, {}).items():
+            if isinstance(value, torch.Tensor):  # SGD momentum; Adam moments and step
+                tensors[f"optim.{i}.{key}"] = value
     meta = {**state, "scheduler": sched.state_dict(), "model_config": asdict(model.config)}
     _write_atomic(path, tensors, meta)
 
@@ -221,8 +225,11 @@ def load_checkpoint(
     model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
     params = [p for g in opt.param_groups for p in g["params"]]
     for i, p in enumerate(params):
-        if f"optim.{i}" in tensors:
-            opt.state[p]["momentum_buffer"] = tensors[f"optim.{i}"].to(dev)
+        prefix = f"optim.{i}."
+        for k, v in tensors.items():
+            if k.startswith(prefix):
+                key = k[len(prefix) :]
+                opt.state[p][key] = v if key == "step" else v.to(dev)
     sched.load_state_dict(meta.pop("scheduler"))
     for g, lr in zip(opt.param_groups, sched.get_last_lr(), strict=True):
         g["lr"] = lr
@@ -269,6 +276,20 @@ def validation_fmr(
 # -- training -----------------------------------------------------------------------------
 
 
+def _aligned(s: PairSample) -> tuple[np.ndarray, np.ndarray]:
+    """Both clouds of a sample in the target frame."""
+    t = s.transform
+    return s.source.astype(np.float64) @ t[:3, :3].T + t[:3, 3], s.target.astype(np.float64)
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
+    params, lr, wd = model.parameters(), cfg.lr, cfg.weight_decay
+    if cfg.optimizer == "sgd":
+        return torch.optim.SGD(params, lr=lr, momentum=cfg.momentum, weight_decay=wd)
+    opt = torch.optim.Adam if cfg.optimizer == "adam" else torch.optim.AdamW
+    return opt(params, lr=lr, betas=(cfg.momentum, 0.999), weight_decay=wd)
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig) -> None:
         self.cfg = cfg
@@ -286,7 +307,7 @@ class Trainer:
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)  # initial weights: the same on every rank
-        mcfg = {"seed": cfg.seed, **cfg.model}
+        mcfg = {"seed": cfg.seed, "voxel_size": cfg.voxel_size, **cfg.model}
         self.model = LAHNet(LAHNetConfig.from_dict(mcfg)).to(self.device)
         self.net: torch.nn.Module = self.model
         if self.world > 1:
@@ -294,9 +315,7 @@ class Trainer:
 
             ids = [self.device.index] if self.device.type == "cuda" else None
             self.net = DistributedDataParallel(self.model, device_ids=ids)
-        self.opt = torch.optim.SGD(
-            self.model.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
-        )
+        self.opt = make_optimizer(self.model, cfg)
         self.sched = torch.optim.lr_scheduler.ExponentialLR(self.opt, gamma=cfg.gamma)
         self.dataset = PairDataset(
             training_pairs(cfg),
@@ -342,6 +361,8 @@ class Trainer:
                     num_neg=cfg.num_neg,
                     pos_margin=cfg.pos_margin,
                     neg_margin=cfg.neg_margin,
+                    safe_radius=cfg.safe_radius,
+                    points=_aligned(s) if cfg.safe_radius > 0 else None,
                 )
             )
         loss = torch.stack([t.loss for t in terms]).mean()

@@ -137,7 +137,7 @@ def _blob(s: Scene, rng: np.random.Generator, centre: np.ndarray, size: float) -
 def _clutter(s: Scene, rng: np.random.Generator, base: np.ndarray) -> None:
     """One small object resting near ``base`` (a point on a surface)."""
     kind = rng.integers(0, 5)
-    size = rng.uniform(0.05, 0.2)
+    size = rng.uniform(0.05, 0.3)
     if kind == 0:  # tilted box: books, packages
         half = rng.uniform(0.3, 1.0, 3) * size
         s.add(CUBE, half, base + np.array([0, 0, half.min()]), random_rotation(rng))
@@ -158,8 +158,31 @@ def _clutter(s: Scene, rng: np.random.Generator, base: np.ndarray) -> None:
         _blob(s, rng, base, size)
 
 
+def _wall_items(s: Scene, rng: np.random.Generator, w: float, d: float, h: float) -> None:
+    """Flat things on the walls (pictures, boards, radiators, switches, shelves): real
+    rooms' walls are rarely bare, and bare walls give no features to learn from."""
+    for _ in range(int(rng.integers(6, 16))):
+        wall = int(rng.integers(0, 4))
+        length = w if wall < 2 else d
+        half = np.array([rng.uniform(0.04, 0.6), rng.uniform(0.01, 0.08), rng.uniform(0.04, 0.5)])
+        along = rng.uniform(half[0] + 0.05, max(length - half[0] - 0.05, half[0] + 0.06))
+        z = rng.uniform(half[2] + 0.05, h - half[2] - 0.05)
+        if wall == 0:
+            c, r = [along, half[1], z], yaw(0.0)
+        elif wall == 1:
+            c, r = [along, d - half[1], z], yaw(0.0)
+        elif wall == 2:
+            c, r = [half[1], along, z], yaw(np.pi / 2)
+        else:
+            c, r = [w - half[1], along, z], yaw(np.pi / 2)
+        if rng.random() < 0.2:  # pipes and cables run along walls
+            s.add(CYLINDER, [half[1], half[1], half[0]], c, r @ rotation([0, 1, 0], np.pi / 2))
+        else:
+            s.add(CUBE, half, c, r)
+
+
 def indoor_scene(rng: np.random.Generator, *, ceiling: bool | None = None) -> Scene:
-    """A furnished room: 3.5-7 m x 3-6 m x 2.4-3 m, about 40-120 primitives."""
+    """A furnished, cluttered room: 3.5-7 m x 3-6 m x 2.4-3 m, about 150-350 primitives."""
     w, d, h = rng.uniform(3.5, 7.0), rng.uniform(3.0, 6.0), rng.uniform(2.4, 3.0)
     s = Scene()
     _room_shell(s, w, d, h, bool(rng.random() < 0.7) if ceiling is None else ceiling)
@@ -208,7 +231,8 @@ def indoor_scene(rng: np.random.Generator, *, ceiling: bool | None = None) -> Sc
     for _ in range(int(rng.integers(1, 4))):
         xy = spot(0.4)
         _blob(s, rng, np.array([xy[0], xy[1], 0.0]), rng.uniform(0.2, 0.5))
-    for _ in range(int(rng.integers(10, 30))):  # clutter on furniture and floor
+    _wall_items(s, rng, w, d, h)
+    for _ in range(int(rng.integers(80, 180))):  # clutter on furniture and floor
         if surfaces and rng.random() < 0.7:
             base = surfaces[int(rng.integers(len(surfaces)))] + [*rng.uniform(-0.2, 0.2, 2), 0]
         else:

@@ -129,6 +129,20 @@ def _view_poses(
     return out
 
 
+def _warp(pts: np.ndarray, rng: np.random.Generator, amplitude: float = 0.006) -> np.ndarray:
+    """A smooth random displacement field (8 plane waves, wavelengths 8-60 cm, RMS about
+    ``amplitude``): TSDF fusion of frames with small pose errors leaves surfaces gently
+    warped and never quite planar, and differently in every fragment."""
+    waves = 8
+    k = rng.normal(size=(waves, 3))
+    k *= (2 * np.pi / rng.uniform(0.08, 0.6, waves) / np.linalg.norm(k, axis=1))[:, None]
+    dirs = rng.normal(size=(waves, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    amp = amplitude * rng.uniform(0.5, 1.5, waves) * np.sqrt(2 / waves)
+    phase = rng.uniform(0, 2 * np.pi, waves)
+    return pts + np.sin(pts @ k.T + phase) @ (amp[:, None] * dirs)
+
+
 def _fragment(
     shapes: np.ndarray,
     view: tuple[np.ndarray, float, float],
@@ -152,6 +166,8 @@ def _fragment(
         world.append(pts @ pose[:3, :3].T + pose[:3, 3])
     assert first is not None
     pts = np.concatenate(world)
+    if cam.noise:
+        pts = _warp(pts, rng)
     local = (pts - first[:3, 3]) @ first[:3, :3]  # world -> first camera frame
     local = voxel_downsample(local.astype(np.float32), grid)
     return Fragment(points=local, pose=first)
@@ -169,6 +185,11 @@ class SynthReport:
     @property
     def pairs_per_minute(self) -> float:
         return 60.0 * self.pairs / max(self.seconds, 1e-9)
+
+
+def _to_world(f: Fragment) -> npt.NDArray[np.float32]:
+    pose = f.pose
+    return (f.points.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]).astype(np.float32)
 
 
 def _relative(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
@@ -189,17 +210,24 @@ def synth_indoor(
     camera: DepthCamera | None = None,
     benchmark: str = "3DMatch",
     noise: bool = True,
+    world_frame: bool = False,
     progress: Callable[[int], None] | None = None,
 ) -> SynthReport:
     """Writes ``pairs`` fragment pairs with overlap in ``(lo, hi]`` as a 3DMatch-layout
-    benchmark under ``out``. Deterministic for a seed."""
+    benchmark under ``out``. Deterministic for a seed.
+
+    Fragments are in their first camera's frame, as 3DMatch's; ``world_frame=True`` writes
+    them in the room's frame instead (every ground truth the identity): pairs that need no
+    rotation invariance, for quick learning checks."""
     lo, hi = overlap
     if not 0 <= lo < hi <= 1:
         raise ValueError(f"overlap band must satisfy 0 <= lo < hi <= 1, got {overlap}")
     if pairs < 1:
         raise ValueError(f"pairs must be >= 1, got {pairs}")
-    # Noise as after fusing 50 frames (3DMatch's TSDF fragments) from the views rendered.
-    cam = camera or DepthCamera(noise=noise, noise_scale=(frames_per_fragment / 50) ** 0.5)
+    # Fused Kinect fragments stay rough: 3DMatch's flattest surfaces scatter by 3-4 mm at
+    # 6 cm (fusion averages the white noise, but depth bias and pose drift remain), so the
+    # per-frame noise is kept at 3/4 of the sensor model rather than averaged away.
+    cam = camera or DepthCamera(noise=noise, noise_scale=0.75)
     out = Path(out)
     report = SynthReport(out=out)
     t0 = time.perf_counter()
@@ -228,6 +256,9 @@ def synth_indoor(
         if not found:
             continue
         name = f"synth-{seed}-{scene_idx - 1:04d}"
+        if world_frame:
+            frags = [Fragment(_to_world(f), np.eye(4)) for f in frags]
+            found = [(i, j, ov, np.eye(4)) for i, j, ov, _ in found]
         _write_scene(out, benchmark, name, frags, found, rng)
         report.scenes += 1
         report.fragments += len({k for i, j, *_ in found for k in (i, j)})

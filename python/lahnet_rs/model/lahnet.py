@@ -51,6 +51,9 @@ class LAHNetConfig:
     bins: int = 64
     rounds: int = 4
     seed: int = 0
+    #: The voxel size (m) the weights were trained at; ``register``/``evaluate`` default to
+    #: it (None: untrained, 2.5 cm indoors).
+    voxel_size: float | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
