@@ -23,7 +23,8 @@ from lahnet_rs.model import (
 from lahnet_rs.model.attention import cross_windows, gather_windows
 
 VOXEL = 0.06  # coarse voxels keep the tests fast (~1-2k voxels per cloud)
-SMALL = dict(gt_windows=(32, 16), it_window=8)
+# Random transformer branches, so that the transformers' effect is visible at initialisation.
+SMALL = dict(gt_windows=(32, 16), it_window=8, zero_init_residual=False)
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +65,22 @@ def test_every_parameter_gets_a_gradient(pair) -> None:
         assert p.grad is not None, name
         assert torch.isfinite(p.grad).all(), name
         assert p.grad.abs().sum() > 0, name
+
+
+def test_zero_initialised_transformers_start_as_the_fcgf_backbone(pair) -> None:
+    """The default initialisation: LAHNet's first forward is FCGF's exactly, and gradients
+    reach the zeroed output layers, so attention is phased in by training."""
+    a, b = (voxels(p) for p in pair)
+    lahnet = model(3, zero_init_residual=True).train()
+    fcgf = model(3, group_transformer=False, interaction_transformer=False).train()
+    fp, fq = lahnet(lahnet.plan(a), lahnet.plan(b))
+    gp, gq = fcgf(fcgf.plan(a), fcgf.plan(b))
+    torch.testing.assert_close(fp, gp, rtol=0, atol=1e-6)
+    torch.testing.assert_close(fq, gq, rtol=0, atol=1e-6)
+    (fp[:, 0].sum() - fq[:, 1].sum()).backward()
+    for block in [*lahnet.gt, lahnet.it]:
+        assert block.attn.out.weight.grad.abs().sum() > 0
+        assert block.ffn[-1].weight.grad.abs().sum() > 0
 
 
 def test_output_rows_are_unit_norm_and_aligned(pair) -> None:

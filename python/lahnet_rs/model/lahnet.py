@@ -47,6 +47,11 @@ class LAHNetConfig:
     it_head_dim: int = 128
     ffn_ratio: int = 2
     positional_encoding: bool = True
+    #: Zero the last layer of every transformer residual branch (attention output, FFN out):
+    #: the network starts as exactly its FCGF backbone and phases attention in. With random
+    #: branches, window averaging at initialisation pulled the features of whole windows
+    #: together and training stalled in the collapsed "hub" phase (docs/training.md).
+    zero_init_residual: bool = True
     scheme: str = DEFAULT_SCHEME
     bins: int = 64
     rounds: int = 4
@@ -138,6 +143,12 @@ class LAHNet(nn.Module):
             if cfg.interaction_transformer
             else None
         )
+        if cfg.zero_init_residual:
+            blocks = [*self.gt, *([self.it] if self.it is not None else [])]
+            for block in blocks:
+                for layer in (block.attn.out, block.ffn[-1]):
+                    nn.init.zeros_(layer.weight)
+                    nn.init.zeros_(layer.bias)
 
     # -- geometry -------------------------------------------------------------------------
     def plan(self, coords: Any) -> GeometryPlan:
