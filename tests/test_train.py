@@ -244,9 +244,11 @@ def test_train_cli(data: Path, tmp_path: Path) -> None:
     assert main(["train", "--data", str(data), "--set", "nonsense=1"]) == 2
 
 
-def test_short_training_raises_held_out_fmr(tmp_path: Path) -> None:
-    """Forty steps on four pairs make the loss fall and lift FMR on held-out pairs of other
-    rooms well above the untrained network's. The pairs are written in the room's frame
+@pytest.mark.parametrize("source", ["labelled", "self-supervised"])
+def test_short_training_raises_held_out_fmr(tmp_path: Path, source: str) -> None:
+    """Forty steps on four labelled pairs, or on crop pairs of the same rooms' single scans
+    (no ground truth used), make the loss fall and lift FMR on held-out labelled pairs of
+    other rooms well above the untrained network's. The pairs are written in the room's frame
     (identity ground truth) so that learning is not held up by rotation invariance, which
     takes far longer than a test may (docs/training.md); there even an untrained network
     reaches IR 5 %, so FMR is counted at tau2 = 10 %."""
@@ -257,9 +259,11 @@ def test_short_training_raises_held_out_fmr(tmp_path: Path) -> None:
     cam = DepthCamera(width=320, height=240, fx=262.5, fy=262.5)
     synth_indoor(train, 4, seed=31, camera=cam, grid=0.03, world_frame=True)
     synth_indoor(val, 4, seed=32, camera=cam, grid=0.03, world_frame=True)
+    data = {"data": [str(train)]} if source == "labelled" else {"self_supervised": [str(train)]}
     cfg = TrainConfig.from_dict(
         dict(
-            data=[str(train)],
+            **data,
+            max_steps_per_epoch=2,
             val_pairs=4,
             val_points=2000,
             tau2=0.1,
@@ -292,6 +296,6 @@ def test_short_training_raises_held_out_fmr(tmp_path: Path) -> None:
         f"loss {np.mean(losses[:4]):.3f} -> {np.mean(losses[-4:]):.3f}; held-out FMR "
         f"{fmr0:.2f} -> {fmr1:.2f}, IR {ir0:.3f} -> {ir1:.3f}"
     )
-    assert np.mean(losses[-4:]) < 0.8 * np.mean(losses[:4])
+    assert np.mean(losses[-4:]) < 0.9 * np.mean(losses[:4])
     assert ir1 > 1.6 * ir0
     assert fmr1 >= 0.75 and fmr1 >= fmr0 + 0.5

@@ -175,8 +175,8 @@ def resolve_model(model: Any, device: Any = None) -> Any:
         path = WEIGHTS / "default.safetensors"
         if not path.is_file():
             raise ValueError(
-                "this version ships no default weights yet; pass model=<path to a model saved "
-                "by LAHNet.save or exported by lahnet train>"
+                f"the bundled default weights are missing ({path}); reinstall lahnet or pass "
+                "model=<path to a model saved by LAHNet.save or exported by lahnet train>"
             )
         return load_model(path, device=device)
     if isinstance(model, str | Path):
