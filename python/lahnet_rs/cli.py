@@ -24,7 +24,6 @@ def demo(args: argparse.Namespace) -> int:
     """Register a generated pair with the bundled weights; print the error against its truth."""
     import tempfile
 
-    from .data.scan import DepthCamera
     from .data.synthetic import synth_indoor
     from .data.threedmatch import ThreeDMatchBenchmark
     from .metrics import rre, rte
@@ -35,17 +34,8 @@ def demo(args: argparse.Namespace) -> int:
     print(f"lahnet {__version__} demo: {get_num_threads()} threads")
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        # Half-resolution camera, four views: a few seconds instead of a full scene's ten.
-        cam = DepthCamera(width=320, height=240, fx=262.5, fy=262.5, noise_scale=0.75)
-        synth_indoor(
-            tmp,
-            1,
-            overlap=(0.4, 1.0),
-            seed=args.seed,
-            grid=0.02,
-            fragments_per_scene=4,
-            camera=cam,
-        )
+        # As the benchmarks of docs/RESULTS.md (2 cm fragments), five views of one room.
+        synth_indoor(tmp, 1, overlap=(0.4, 1.0), seed=args.seed, grid=0.02, fragments_per_scene=5)
         pair = ThreeDMatchBenchmark(tmp)[0]
         src, tgt, gt = pair.source, pair.target, pair.transform
     print(
@@ -262,7 +252,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="register a generated pair with the bundled weights")
-    p.add_argument("--seed", type=int, default=0, help="seed of the generated scene")
+    p.add_argument("--seed", type=int, default=1, help="seed of the generated scene")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
     p.add_argument("--windows", action="store_true", help="show the window partitions instead")
