@@ -2,7 +2,7 @@
 number in it comes from a rerunnable command:
 
     python3 scripts/make_results.py --synth DIR --real ../shared/data/real \
-        --fcgf runs/fcgf/model --out results/
+        [--fcgf W] [--extra "LABEL=W" ...] --out results/
 
 ``--synth DIR`` holds ``test-3dm`` (3DMatch-like, seed 100) and ``test-3dlo`` (3DLoMatch-like,
 seed 101) written by `lahnet synth` with seeds never used in training. Evaluations already
@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import shlex
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,15 @@ Published (paper, 3DMatch / 3DLoMatch, 5000 points, trained on 3DMatch's train s
 """
 
 
+NOT_MEASURED = """\
+What could not be measured here: the full 3DMatch (1623 pairs) / 3DLoMatch (1781) and KITTI
+benchmarks need the datasets, which this machine cannot download; the published rows were
+trained on 3DMatch's training scenes at 2.5 cm for 100+ epochs on GPUs, ours on a few hundred
+synthetic pairs at 5 cm for about an hour on one CPU thread, so the two sets of numbers are
+not comparable, only placed side by side. The real rows above are three pairs of one scene.
+"""
+
+
 def run(out: Path, **kw: Any) -> tuple[dict[str, Any], list[dict[str, str]]]:
     cfg = EvalConfig(out=str(out), **kw)
     summary = evaluate(cfg, progress=False)
@@ -40,6 +51,20 @@ def run(out: Path, **kw: Any) -> tuple[dict[str, Any], list[dict[str, str]]]:
     with open(out / "pairs.csv") as f:
         rows = list(csv.DictReader(f))
     return summary, rows
+
+
+def _kind(weights: str) -> str:
+    from lahnet_rs.pipeline import resolve_model
+
+    c = resolve_model(weights).config
+    parts = [n for n, on in (("GT", c.group_transformer), ("IT", c.interaction_transformer)) if on]
+    return "LAHNet " + "+".join(parts) if parts else "FCGF config"
+
+
+def _tag(label: str) -> str:
+    """A folder name for a method's evaluation: "FCGF config" -> "fcgf-config"."""
+    words = ("".join(c for c in w if c.isalnum()) for w in label.lower().split())
+    return "-".join(w for w in words if w)
 
 
 def pct(v: float) -> str:
@@ -76,6 +101,24 @@ def real_table(rows_by_method: dict[str, list[dict[str, str]]], n: int) -> list[
     return lines
 
 
+def model_table(methods: dict[str, tuple[str, str]]) -> list[str]:
+    from lahnet_rs.pipeline import resolve_model
+
+    lines = [
+        "| method | Group Transformer | Interaction Transformer | channels | parameters |",
+        "|---|---|---|---|---|",
+    ]
+    for name, (method, weights) in methods.items():
+        if method != "lahnet":
+            continue
+        m = resolve_model(weights)
+        c = m.config
+        n = sum(p.numel() for p in m.parameters())
+        gt, it = ("yes" if v else "no" for v in (c.group_transformer, c.interaction_transformer))
+        lines.append(f"| {name} | {gt} | {it} | {list(c.channels)} | {n:,} |")
+    return lines
+
+
 def timing_table(real: Path, weights: str, repeats: int = 3) -> list[str]:
     """Whole pipeline (LAHNet + mutual matching + RANSAC) against Open3D FPFH + RANSAC on
     the same real pairs, median of ``repeats``."""
@@ -89,7 +132,7 @@ def timing_table(real: Path, weights: str, repeats: int = 3) -> list[str]:
     v = float(model.config.voxel_size or 0.025)
     reg = o3d.pipelines.registration
     lines = [
-        f"| pair | lahnet register (s) | Open3D FPFH + RANSAC (s) | ratio (voxel {v} m) |",
+        f"| pair | lahnet register (s) | Open3D FPFH + RANSAC (s) | lahnet / Open3D ({v} m) |",
         "|---|---|---|---|",
     ]
     for p in bench:
@@ -131,20 +174,48 @@ def main() -> None:
     ap.add_argument("--synth", required=True)
     ap.add_argument("--real", default="../shared/data/real")
     ap.add_argument("--lahnet", default="default")
-    ap.add_argument("--fcgf", required=True)
+    ap.add_argument("--fcgf", help="FCGF-configuration weights, when the default is not one")
+    ap.add_argument(
+        "--extra", action="append", default=[], help="LABEL=WEIGHTS: another model's rows"
+    )
     ap.add_argument("--out", default="results")
     ap.add_argument("--doc", default="docs/RESULTS.md")
     ap.add_argument("--points", default="5000,2500,1000,500,250")
+    ap.add_argument("--default-label", help="label of the default weights' rows")
     args = ap.parse_args()
     points = [int(v) for v in args.points.split(",")]
     out, synth = Path(args.out), Path(args.synth)
-    methods = {"LAHNet": ("lahnet", args.lahnet), "FCGF config": ("lahnet", args.fcgf)}
+    label = args.default_label or f"default weights ({_kind(args.lahnet)})"
+    methods = {label: ("lahnet", args.lahnet)}
+    for item in args.extra:
+        label, _, weights = item.partition("=")
+        methods[label] = ("lahnet", weights)
+    if args.fcgf:
+        methods["FCGF config"] = ("lahnet", args.fcgf)
     methods["FPFH + RANSAC"] = ("fpfh", "default")
-    doc = ["# Results", "", "Generated by `scripts/make_results.py`; see the commands below.", ""]
+    doc = [
+        "# Results",
+        "",
+        "Generated by `scripts/make_results.py` from `lahnet evaluate` runs (protocols of",
+        "docs/evaluation.md: FMR non-mutual at tau1 0.1 m / tau2 5 %, IR of mutual matches,",
+        "RR over pairs j - i > 1 with the gt.info RMSE <= 0.2 m; %). Inputs:",
+        "",
+        "```",
+        "lahnet synth --out test-3dm --pairs 16 --seed 100 --grid 0.02",
+        "lahnet synth --out test-3dlo --pairs 10 --seed 101 --grid 0.02 --overlap 0.1-0.3 "
+        "--benchmark 3DLoMatch",
+        f"python3 scripts/make_results.py {shlex.join(sys.argv[1:])}",
+        "```",
+        "",
+        "Seeds 100 and 101 were never used for training (training: seed 11, validation: 12).",
+        "",
+        *model_table(methods),
+        "",
+    ]
     for bench, folder in (("3DMatch", "test-3dm"), ("3DLoMatch", "test-3dlo")):
         results = {}
         for name, (method, weights) in methods.items():
-            tag = name.split()[0].lower()
+            tag = _tag(name)
             results[name], _ = run(
                 out / f"synth-{bench}-{tag}",
                 benchmark=bench,
@@ -159,7 +230,7 @@ def main() -> None:
         doc += [*ablation_table(results, points), ""]
     real_rows = {}
     for name, (method, weights) in methods.items():
-        tag = name.split()[0].lower()
+        tag = _tag(name)
         _, real_rows[name] = run(
             out / f"real-{tag}",
             benchmark="3DMatch",
@@ -179,7 +250,16 @@ def main() -> None:
         if args.lahnet != "default"
         else str(Path(__file__).resolve().parents[1] / "python/lahnet_rs/weights/default"),
     )
-    doc += ["", PUBLISHED]
+    doc += [
+        "",
+        "`lahnet register`: voxelise, features, mutual matching and RANSAC (50 000 iterations,",
+        "confidence 0.999), median of 3 runs; Open3D: voxel_down_sample, normals, FPFH and",
+        "`registration_ransac_based_on_feature_matching` (mutual filter, same distance and",
+        "iteration budget).",
+        "",
+        PUBLISHED,
+        NOT_MEASURED,
+    ]
     Path(args.doc).write_text("\n".join(doc) + "\n")
     print(json.dumps({"written": args.doc}))
 

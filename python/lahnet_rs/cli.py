@@ -252,7 +252,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="register a generated pair with the bundled weights")
-    p.add_argument("--seed", type=int, default=1, help="seed of the generated scene")
+    p.add_argument("--seed", type=int, default=2, help="seed of the generated scene")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
     p.add_argument("--windows", action="store_true", help="show the window partitions instead")
