@@ -16,6 +16,12 @@ from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .threads import get_num_threads, set_num_threads
 
 
+def _print_matrix(title: str, m: np.ndarray, width: int, digits: int) -> None:
+    print(title)
+    for row in m:
+        print("  " + " ".join(f"{v:{width}.{digits}f}" for v in row))
+
+
 def _ms(start: float) -> float:
     return (time.perf_counter() - start) * 1e3
 
@@ -46,9 +52,7 @@ def demo(args: argparse.Namespace) -> int:
         src, tgt, model=args.weights, voxel_size=args.voxel_size, seed=args.seed, refine=True
     )
     rot, trans = rre(reg.transform, gt), rte(reg.transform, gt)
-    print("estimated transform (source -> target):")
-    for row in reg.transform:
-        print("  " + " ".join(f"{v:10.4f}" for v in row))
+    _print_matrix("estimated transform (source -> target):", reg.transform, 10, 4)
     print(
         f"error against the ground truth: rotation {rot:.2f} deg, translation "
         f"{100 * trans:.1f} cm -> {'correct' if rot < 5 and trans < 0.1 else 'WRONG'} "
@@ -163,9 +167,7 @@ def register_command(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(reg.to_json()))
         return 0
-    print("transform (source -> target):")
-    for row in reg.transform:
-        print("  " + " ".join(f"{v:12.6f}" for v in row))
+    _print_matrix("transform (source -> target):", reg.transform, 12, 6)
     print(
         f"fitness {reg.fitness:.4f}, inlier RMSE {reg.inlier_rmse:.4f} m, "
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
