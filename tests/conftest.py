@@ -25,6 +25,33 @@ def real_dir() -> Path:
     return REAL
 
 
+def _contaminated(real_dir, pair: int, outlier_share: float, seed: int, total: int = 5000):
+    """GT correspondences of a real pair (voxels at 2.5 cm whose nearest target voxel under
+    the GT is within 2 cm), mixed with random pairs so that ``outlier_share`` of the
+    ``total`` correspondences are wrong."""
+    rec = lr.read_gt_log(real_dir / "gt_pairs.log")[pair]
+    src = lr.voxel_downsample(lr.read_points(real_dir / f"cloud_bin_{rec.source}.ply"), 0.025)
+    tgt = lr.voxel_downsample(lr.read_points(real_dir / f"cloud_bin_{rec.target}.ply"), 0.025)
+    moved = (src.astype(np.float64) @ rec.matrix[:3, :3].T + rec.matrix[:3, 3]).astype(np.float32)
+    d, j = lr.knn(tgt, moved, k=1)
+    good = np.flatnonzero(d[:, 0] < 0.02)
+    rng = np.random.default_rng(seed)
+    n_in = round(total * (1 - outlier_share))
+    inl = rng.choice(good, n_in, replace=False)
+    inliers = np.stack([inl, j[inl, 0]], axis=1)
+    outliers = np.stack(
+        [rng.integers(0, len(src), total - n_in), rng.integers(0, len(tgt), total - n_in)], axis=1
+    )
+    corr = np.concatenate([inliers, outliers])[rng.permutation(total)]
+    return src, tgt, corr, rec.matrix
+
+
+@pytest.fixture(scope="session")
+def contaminated(real_dir: Path):
+    """``f(pair, outlier_share, seed, total=5000)`` -> (src, tgt, corr, gt) of a real pair."""
+    return lambda *a, **kw: _contaminated(real_dir, *a, **kw)
+
+
 @pytest.fixture(scope="session")
 def bench_dir() -> Path:
     """The official 3DMatch / 3DLoMatch gt.log, gt.info files of the 8 test scenes."""

@@ -9,32 +9,11 @@ import lahnet_rs as lr
 from lahnet_rs.metrics import rre, rte
 
 
-def contaminated(real_dir, pair: int, outlier_share: float, seed: int, total: int = 5000):
-    """GT correspondences of a real pair (voxels at 2.5 cm whose nearest target voxel under
-    the GT is within 2 cm), mixed with random pairs so that ``outlier_share`` of the
-    ``total`` correspondences are wrong."""
-    rec = lr.read_gt_log(real_dir / "gt_pairs.log")[pair]
-    src = lr.voxel_downsample(lr.read_points(real_dir / f"cloud_bin_{rec.source}.ply"), 0.025)
-    tgt = lr.voxel_downsample(lr.read_points(real_dir / f"cloud_bin_{rec.target}.ply"), 0.025)
-    moved = (src.astype(np.float64) @ rec.matrix[:3, :3].T + rec.matrix[:3, 3]).astype(np.float32)
-    d, j = lr.knn(tgt, moved, k=1)
-    good = np.flatnonzero(d[:, 0] < 0.02)
-    rng = np.random.default_rng(seed)
-    n_in = round(total * (1 - outlier_share))
-    inl = rng.choice(good, n_in, replace=False)
-    inliers = np.stack([inl, j[inl, 0]], axis=1)
-    outliers = np.stack(
-        [rng.integers(0, len(src), total - n_in), rng.integers(0, len(tgt), total - n_in)], axis=1
-    )
-    corr = np.concatenate([inliers, outliers])[rng.permutation(total)]
-    return src, tgt, corr, rec.matrix
-
-
 @pytest.mark.parametrize("outlier_share", [0.90, 0.95, 0.97])
 @pytest.mark.parametrize("pair", [0, 1, 2])
-def test_recovers_real_pairs_through_outliers(real_dir, pair, outlier_share):
+def test_recovers_real_pairs_through_outliers(contaminated, pair, outlier_share):
     for seed in (0, 1):
-        src, tgt, corr, gt = contaminated(real_dir, pair, outlier_share, seed)
+        src, tgt, corr, gt = contaminated(pair, outlier_share, seed)
         # 3 % inliers need ~255k draws for 99.9 % confidence: raise the cap accordingly.
         res = lr.ransac(src, tgt, corr, distance=0.05, max_iterations=1_000_000, seed=seed)
         assert res.success
@@ -49,8 +28,8 @@ def test_recovers_real_pairs_through_outliers(real_dir, pair, outlier_share):
         assert res.fitness == pytest.approx(truth, abs=0.01)
 
 
-def test_same_result_on_any_thread_count(real_dir):
-    src, tgt, corr, _ = contaminated(real_dir, 1, 0.9, 3)
+def test_same_result_on_any_thread_count(contaminated):
+    src, tgt, corr, _ = contaminated(1, 0.9, 3)
     with lr.num_threads(1):
         one = lr.ransac(src, tgt, corr, seed=7)
     with lr.num_threads(2):

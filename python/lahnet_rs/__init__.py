@@ -20,7 +20,7 @@ from .gtlog import read_gt_info, read_gt_log
 from .io import read_points
 from .model import LAHNet, LAHNetConfig, extract_features, geometry_plan, load_model
 from .pipeline import IcpResult, Registration, estimate, icp, register
-from .ransac import RansacResult, ransac
+from .ransac import RansacResult, Sc2Result, ransac, sc2
 from .threads import get_num_threads, num_threads, set_num_threads
 from .windows import Windows, window_rms_radius
 
@@ -54,6 +54,8 @@ __all__ = [
     "radius_pairs",
     "random_frame",
     "ransac",
+    "sc2",
+    "Sc2Result",
     "read_gt_info",
     "read_gt_log",
     "read_points",

@@ -56,6 +56,24 @@ def ransac(
     edge_ratio: float,
     refine_rounds: int,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool]: ...
+def sc2(
+    src: npt.NDArray[np.float32],
+    tgt: npt.NDArray[np.float32],
+    correspondences: npt.NDArray[np.int64],
+    distance: float,
+    compat_distance: float,
+    nms_radius: float,
+    seed_ratio: float,
+    k1: int,
+    k2: int,
+    power_iterations: int,
+    refine_rounds: int,
+) -> tuple[
+    tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool],
+    npt.NDArray[np.int64],
+    list[list[int]],
+    int | None,
+]: ...
 def geometry_plan(
     coords_arr: npt.NDArray[np.int32],
     levels: int,

@@ -151,6 +151,7 @@ def register_command(args: argparse.Namespace) -> int:
         refine=args.icp,
         device=args.device,
         seed=args.seed,
+        estimator=args.estimator,
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -199,8 +200,10 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
     cfg = EvalConfig(
         benchmark=args.benchmark,
-        data_root=args.data_root,
+        data_root=args.data_root or "",
         benchmarks_dir=args.benchmarks_dir,
+        split=args.split,
+        estimator=args.estimator,
         method=args.method,
         weights=args.weights,
         voxel_size=args.voxel_size,
@@ -284,6 +287,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
     p.add_argument("--num-points", type=int, default=5000, help="sampled voxels per cloud")
     p.add_argument("--icp", action="store_true", help="refine with point-to-point ICP")
+    p.add_argument(
+        "--estimator",
+        choices=("ransac", "sc2"),
+        default="ransac",
+        help="transform estimator: RANSAC or spatial compatibility (SC2-PCR style)",
+    )
     p.add_argument("--device", default=None, help="torch device for the network (cpu, cuda)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="write the transform as a 4x4 text file")
@@ -292,9 +301,24 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=register_command)
     p = sub.add_parser("evaluate", help="run the 3DMatch/3DLoMatch/KITTI protocol")
     p.add_argument("--benchmark", choices=("3DMatch", "3DLoMatch", "KITTI"), default="3DMatch")
-    p.add_argument("--data-root", required=True, help="fragments (or KITTI dataset) folder")
+    p.add_argument(
+        "--data-root",
+        help="fragments (or KITTI dataset) folder; with --split, default: the dev scene "
+        "under $LAHNET_SHARED or ../shared",
+    )
     p.add_argument("--benchmarks-dir", help="folder holding 3DMatch/ and 3DLoMatch/ gt files")
+    p.add_argument(
+        "--split",
+        choices=("dev-train", "dev-val"),
+        help="only the dev scene's (redkitchen) pairs of fragments 0-29 or 30-59",
+    )
     p.add_argument("--method", choices=("lahnet", "fpfh"), default="lahnet")
+    p.add_argument(
+        "--estimator",
+        choices=("ransac", "sc2"),
+        default="ransac",
+        help="transform estimator on the mutual correspondences",
+    )
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument(
         "--voxel-size", type=float, help="default: the model's (else 0.025, 0.3 on KITTI)"

@@ -30,7 +30,7 @@ import numpy as np
 from ._progress import progress_bar
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
-from .ransac import ransac
+from .ransac import ransac, sc2
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 
@@ -51,6 +51,8 @@ class EvalConfig:
     out: str = "results/eval"
     shard: tuple[int, int] = (0, 1)
     missing: str = "error"
+    split: str | None = None  # dev-train | dev-val: the dev scene's fragments (devsplit.py)
+    estimator: str = "ransac"  # ransac | sc2
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -61,6 +63,20 @@ class EvalConfig:
             raise ValueError(
                 f"benchmark must be 3DMatch, 3DLoMatch or KITTI, got {self.benchmark!r}"
             )
+        if self.split is not None:
+            from .data.devsplit import dev_paths, split_fragments
+
+            split_fragments(self.split)
+            if self.benchmark == "KITTI":
+                raise ValueError("split applies to the 3DMatch / 3DLoMatch dev scene")
+            if not self.data_root:
+                root, gt = dev_paths()
+                self.data_root = str(root)
+                self.benchmarks_dir = self.benchmarks_dir or str(gt)
+        if not self.data_root:
+            raise ValueError("data_root is required (or a dev split, which defaults it)")
+        if self.estimator not in ("ransac", "sc2"):
+            raise ValueError(f"estimator must be ransac or sc2, got {self.estimator!r}")
         if self.method not in ("lahnet", "fpfh"):
             raise ValueError(f"method must be lahnet or fpfh, got {self.method!r}")
         i, n = self.shard
@@ -115,7 +131,7 @@ def benchmark_pairs(cfg: EvalConfig) -> list[EvalPair]:
     from .io import read_points
 
     bench = ThreeDMatchBenchmark(
-        cfg.data_root, cfg.benchmark, cfg.benchmarks_dir, missing=cfg.missing
+        cfg.data_root, cfg.benchmark, cfg.benchmarks_dir, missing=cfg.missing, split=cfg.split
     )
 
     def loader(p: Any) -> Callable:
@@ -196,6 +212,7 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
         "i": pair.i,
         "j": pair.j,
         "voxels": [len(sp), len(tp)],
+        "gt_angle": rre(np.eye(4), pair.transform),
         "feature_s": t_feat,
         "n": {},
     }
@@ -217,14 +234,18 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
                     res["residuals"] = d.astype(np.float32).tolist()
         est = np.eye(4)
         if len(mutual_corr) >= 3:
-            r = ransac(
-                sp,
-                tp,
-                mutual_corr,
-                distance=float(cfg.ransac_distance),
-                max_iterations=cfg.ransac_iterations,
-                seed=cfg.seed + pair.key,
-            )
+            d = float(cfg.ransac_distance)
+            if cfg.estimator == "sc2":
+                r = sc2(sp, tp, mutual_corr, distance=d)
+            else:
+                r = ransac(
+                    sp,
+                    tp,
+                    mutual_corr,
+                    distance=d,
+                    max_iterations=cfg.ransac_iterations,
+                    seed=cfg.seed + pair.key,
+                )
             est = r.transform
         res["transform"] = est.tolist()
         res["rre"] = rre(est, pair.transform)
@@ -285,6 +306,26 @@ def summarize(cfg: EvalConfig, rows: list[dict[str, Any]]) -> dict[str, Any]:
             vals = [v[k] for v in per_scene.values() if not math.isnan(v[k])]
             agg[k] = _mean_std(vals)
         out["by_points"][key] = {"scenes": per_scene, "mean_std": agg}
+    if cfg.benchmark != "KITTI":
+        out["by_rotation"] = rotation_bins(rows, str(max(cfg.num_points)))
+    return out
+
+
+ROTATION_BINS = (0.0, 15.0, 30.0, 60.0, 180.0)
+
+
+def rotation_bins(rows: list[dict[str, Any]], n: str) -> list[dict[str, Any]]:
+    """Registration recall (pairs with j - i > 1, all scenes pooled) by the ground-truth
+    relative rotation angle of the pair: where rotation robustness fails."""
+    out = []
+    for lo, hi in zip(ROTATION_BINS[:-1], ROTATION_BINS[1:], strict=True):
+        sel = [
+            r["n"][n]["success"]
+            for r in rows
+            if r["j"] - r["i"] > 1 and lo <= r.get("gt_angle", math.nan) < hi + (hi == 180)
+        ]
+        rr = float(np.mean(sel)) if sel else math.nan
+        out.append({"from_deg": lo, "to_deg": hi, "pairs": len(sel), "rr": rr})
     return out
 
 
@@ -321,6 +362,19 @@ def markdown(summary: dict[str, Any], cfg: EvalConfig) -> str:
         f"tau1 = {cfg.tau1} m, tau2 = {cfg.tau2}; RR over pairs with j - i > 1, "
         "gt.info RMSE <= 0.2 m.",
     ]
+    if "by_rotation" in summary:
+        bins = summary["by_rotation"]
+        lines += [
+            "",
+            f"## RR by ground-truth rotation angle, {max(cfg.num_points)} points (pooled)",
+            "",
+            "| rotation | " + " | ".join(f"{b['from_deg']:g}-{b['to_deg']:g}°" for b in bins) + " |",
+            "|---" * (len(bins) + 1) + "|",
+            "| pairs | " + " | ".join(str(b["pairs"]) for b in bins) + " |",
+            "| RR % | "
+            + " | ".join("–" if math.isnan(b["rr"]) else f"{100 * b['rr']:.1f}" for b in bins)
+            + " |",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -367,6 +421,28 @@ def write_outputs(cfg: EvalConfig, rows: list[dict[str, Any]]) -> dict[str, Any]
     return summary
 
 
+# Settings that do not change a pair's numbers (a shard or a device is the same run).
+_NEUTRAL = ("out", "shard", "device", "max_pairs", "extra")
+
+
+def check_settings(cfg: EvalConfig) -> None:
+    """Records the settings of ``cfg.out`` on first use; a later run into the same folder
+    with other settings would mix or reuse stale per-pair results, so it is refused."""
+    path = Path(cfg.out) / "settings.json"
+    mine = {k: v for k, v in asdict(cfg).items() if k not in _NEUTRAL}
+    mine = json.loads(json.dumps(mine))  # tuples as lists, as stored
+    if path.is_file():
+        theirs = json.loads(path.read_text())
+        diff = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if diff:
+            raise ValueError(
+                f"{cfg.out} holds results of other settings ({', '.join(diff)} differ); "
+                "use another --out or delete it"
+            )
+    else:
+        path.write_text(json.dumps(mine, indent=2) + "\n")
+
+
 def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any] | None:
     """Runs this shard's pairs (skipping those already done) and, when every pair of the
     benchmark is done, writes the summary; returns it (None while shards are missing)."""
@@ -375,6 +451,7 @@ def evaluate(cfg: EvalConfig, *, progress: bool = True) -> dict[str, Any] | None
         pairs = pairs[: cfg.max_pairs]
     out = Path(cfg.out)
     (out / "pairs").mkdir(parents=True, exist_ok=True)
+    check_settings(cfg)
     i, n = cfg.shard
     mine = [p for p in pairs if p.key % n == i and not (out / "pairs" / f"{p.key}.json").is_file()]
     feats = Features(cfg) if mine else None

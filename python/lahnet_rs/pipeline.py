@@ -19,7 +19,7 @@ from . import _native
 from ._validate import as_points, integer, positive_float
 from .correspond import as_transform, mutual_matches
 from .io import read_points
-from .ransac import RansacResult, ransac
+from .ransac import RansacResult, ransac, sc2
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -112,22 +112,33 @@ def estimate(
     refine: bool | dict[str, Any] = False,
     icp_source: Any = None,
     icp_target: Any = None,
+    estimator: str = "ransac",
+    **estimator_options: Any,
 ) -> Registration:
-    """RANSAC on given correspondences, then optional ICP (``refine=True`` or a dict of
-    :func:`icp` arguments) on ``icp_source``/``icp_target`` (default: the same points)."""
+    """A transform from given correspondences — ``estimator="ransac"`` (:func:`ransac`) or
+    ``"sc2"`` (:func:`sc2`, spatial compatibility; ``estimator_options`` go to it, and the
+    RANSAC-only ``max_iterations``/``confidence``/``seed`` are ignored) — then optional ICP
+    (``refine=True`` or a dict of :func:`icp` arguments) on ``icp_source``/``icp_target``
+    (default: the same points). ``Registration.ransac`` holds the estimator's result."""
     s, t = as_points(source_points, "source_points"), as_points(target_points, "target_points")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    res = ransac(
-        s,
-        t,
-        correspondences,
-        distance=distance,
-        max_iterations=max_iterations,
-        confidence=confidence,
-        seed=seed,
-    )
-    timings["ransac"] = time.perf_counter() - t0
+    if estimator == "sc2":
+        res: RansacResult = sc2(s, t, correspondences, distance=distance, **estimator_options)
+    elif estimator == "ransac":
+        res = ransac(
+            s,
+            t,
+            correspondences,
+            distance=distance,
+            max_iterations=max_iterations,
+            confidence=confidence,
+            seed=seed,
+            **estimator_options,
+        )
+    else:
+        raise ValueError(f"estimator must be 'ransac' or 'sc2', got {estimator!r}")
+    timings[estimator] = time.perf_counter() - t0
     refined = None
     transform = res.transform
     if refine:
@@ -196,11 +207,13 @@ def register(
     refine: bool | dict[str, Any] = False,
     device: Any = None,
     seed: int = 0,
+    estimator: str = "ransac",
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
     ``voxel_size`` defaults to the one the model was trained at (2.5 cm if it does not say);
-    ``ransac`` overrides :func:`estimate`'s RANSAC settings (distance defaults to 2 voxels);
+    ``estimator`` is ``"ransac"`` or ``"sc2"`` (spatial compatibility, :func:`sc2`);
+    ``ransac`` overrides :func:`estimate`'s estimator settings (distance defaults to 2 voxels);
     ``refine`` adds point-to-point ICP on the voxelised clouds; ``device`` runs the network
     there (``"cuda"`` when asked and available).
     """
@@ -221,7 +234,7 @@ def register(
     t0 = time.perf_counter()
     pairs = mutual_matches(sf[si], tf[ti], mutual=mutual)
     t_match = time.perf_counter() - t0
-    opts = {"distance": 2 * size, "seed": seed, **(ransac or {})}
+    opts = {"distance": 2 * size, "seed": seed, "estimator": estimator, **(ransac or {})}
     reg = estimate(sv[si], tv[ti], pairs, refine=refine, icp_source=sv, icp_target=tv, **opts)
     timings = {
         "features": t_feat,

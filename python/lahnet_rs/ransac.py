@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -75,3 +75,60 @@ def ransac(
         integer(refine_rounds, "refine_rounds", minimum=0),
     )
     return RansacResult(*out)
+
+
+@dataclass(frozen=True)
+class Sc2Result(RansacResult):
+    """:func:`sc2`'s estimate (``iterations`` = hypotheses scored, one per seed) and what
+    led to it: the seeds, best first; per seed its consensus set (seed first); the index of
+    the winning seed (None when no set gave a valid fit)."""
+
+    seeds: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    consensus: list[list[int]] = field(default_factory=list)
+    best: int | None = None
+
+
+def sc2(
+    src_points: Any,
+    tgt_points: Any,
+    correspondences: Any,
+    *,
+    distance: float = 0.05,
+    compat_distance: float | None = None,
+    nms_radius: float | None = None,
+    seed_ratio: float = 0.2,
+    k1: int = 30,
+    k2: int = 20,
+    power_iterations: int = 20,
+    refine_rounds: int = 3,
+) -> Sc2Result:
+    """Spatial-compatibility estimation (SC²-PCR style; docs/estimation.md) on (K, 2)
+    correspondences ``(source, target)``.
+
+    Correspondences whose source and target edge lengths differ by less than
+    ``compat_distance`` (default ``distance``) are compatible; seeds are the local maxima of
+    the compatibility graph's leading eigenvector within ``nms_radius`` (default
+    ``distance``), at most ``seed_ratio * K``; each seed grows a two-stage consensus set by
+    second-order compatibility (``k1``, then ``k2`` members), fitted by weighted Kabsch;
+    the hypothesis with the most inliers (residual < ``distance``) wins and is refitted
+    ``refine_rounds`` times. Deterministic, no random choice; at most 40 000 correspondences.
+    """
+    s, t = as_points(src_points, "src_points"), as_points(tgt_points, "tgt_points")
+    corr = as_correspondences(correspondences)
+    if len(corr) < 3:
+        raise ValueError(f"sc2 needs at least 3 correspondences, got {len(corr)}")
+    d = positive_float(distance, "distance")
+    out, seeds, sets, best = _native.sc2(
+        s,
+        t,
+        corr,
+        d,
+        d if compat_distance is None else positive_float(compat_distance, "compat_distance"),
+        d if nms_radius is None else positive_float(nms_radius, "nms_radius"),
+        positive_float(seed_ratio, "seed_ratio"),
+        integer(k1, "k1", minimum=3, maximum=1000),
+        integer(k2, "k2", minimum=3, maximum=1000),
+        integer(power_iterations, "power_iterations", minimum=1, maximum=1000),
+        integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
+    )
+    return Sc2Result(*out, seeds=seeds, consensus=[list(x) for x in sets], best=best)

@@ -185,3 +185,116 @@ def partition(
     index = np.full(windows * window_size, -1, dtype=np.int64)
     index[:n] = order
     return order, index.reshape(windows, window_size), hashes
+
+
+# -- spatial-compatibility estimation (rust/lahnet-core/src/sc2.rs) ----------------------
+
+
+def _seq_sum(x: npt.NDArray[np.float64]) -> float:
+    """Left-to-right sum (Rust's fold order; numpy's sum is pairwise)."""
+    return float(np.cumsum(x)[-1]) if len(x) else 0.0
+
+
+def _power(m: npt.NDArray[np.float64], iterations: int, zero: float) -> npt.NDArray[np.float64]:
+    v = np.ones(len(m))
+    for _ in range(iterations):
+        w = np.array([_seq_sum(m[i] * v) if m[i].any() else 0.0 for i in range(len(m))])
+        norm = np.sqrt(_seq_sum(w * w))
+        if norm == 0:
+            return np.full(len(m), zero)
+        v = w / norm
+    return v
+
+
+def sc2_compatibility(p: np.ndarray, q: np.ndarray, compat_distance: float) -> np.ndarray:
+    """(K, K) bool: ``| |p_i - p_j| - |q_i - q_j| | < compat_distance``, False on the diagonal
+    (single precision, the order of operations of the Rust core)."""
+    p32, q32 = p.astype(np.float32), q.astype(np.float32)
+
+    def lengths(x: np.ndarray) -> np.ndarray:
+        d = x[:, None, :] - x[None, :, :]
+        return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+    ds, dt = lengths(p32), lengths(q32)
+    c = np.abs(ds - dt) < np.float32(compat_distance)
+    np.fill_diagonal(c, False)
+    return c
+
+
+def sc2(
+    src: npt.ArrayLike,
+    tgt: npt.ArrayLike,
+    corr: npt.ArrayLike,
+    *,
+    distance: float,
+    compat_distance: float,
+    nms_radius: float,
+    seed_ratio: float = 0.2,
+    k1: int = 30,
+    k2: int = 20,
+    power_iterations: int = 20,
+) -> dict[str, object]:
+    """The seeds, consensus sets, their hypotheses and the winner (before the refit), dense
+    and step by step."""
+    c_ = np.asarray(corr)
+    p = np.asarray(src, np.float32)[c_[:, 0]].astype(np.float64)
+    q = np.asarray(tgt, np.float32)[c_[:, 1]].astype(np.float64)
+    k = len(p)
+    c = sc2_compatibility(p, q, compat_distance)
+    score = _power(c.astype(np.float64), power_iterations, 0.0)
+    d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
+    local_max = [
+        not np.any((d2[i] < nms_radius**2) & (score > score[i])) for i in range(k)
+    ]
+    seeds = sorted((i for i in range(k) if local_max[i]), key=lambda i: (-score[i], i))
+    seeds = seeds[: max(1, int(np.ceil(seed_ratio * k)))]
+    ci = c.astype(np.int64)
+    sets, hyps = [], []
+    for s in seeds:
+        cand = np.flatnonzero(c[s])
+        sc2_row = (ci[s] @ ci)[cand]  # |{m : C_sm and C_mj}|
+        order = sorted(range(len(cand)), key=lambda a: (-sc2_row[a], cand[a]))
+        set1 = [s] + [int(cand[a]) for a in order[: k1 - 1]]
+        inner = set1[1:]
+        local = [sum(1 for x in inner if x != m and c[m, x]) for m in inner]
+        order = sorted(range(len(inner)), key=lambda a: (-local[a], inner[a]))
+        set2 = [s] + [inner[a] for a in order[: k2 - 1]]
+        sets.append(set2)
+        ps, qs = p[set2].astype(np.float32), q[set2].astype(np.float32)
+        dd = []
+        for x in (ps, qs):
+            d = x[:, None, :] - x[None, :, :]
+            dd.append(np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]))
+        diff = (dd[0] - dd[1]).astype(np.float64)
+        m = np.maximum(1.0 - diff * diff / compat_distance**2, 0.0)
+        np.fill_diagonal(m, 0.0)
+        w = _power(m, power_iterations, 1.0)
+        hyps.append(weighted_kabsch(p[set2], q[set2], w))
+    counts = []
+    for h in hyps:
+        if h is None:
+            counts.append(-1)
+            continue
+        r = (p @ h[:3, :3].T + h[:3, 3]) - q
+        counts.append(int((np.sqrt((r * r).sum(1)) < distance).sum()))
+    best = int(np.argmax(counts)) if counts and max(counts) >= 0 else None
+    return {"seeds": seeds, "consensus": sets, "hypotheses": hyps, "counts": counts, "best": best}
+
+
+def weighted_kabsch(
+    p: np.ndarray, q: np.ndarray, w: np.ndarray
+) -> npt.NDArray[np.float64] | None:
+    """4x4 minimising ``sum w |R p + t - q|^2`` (proper rotation), None when degenerate."""
+    if w.sum() <= 0:
+        return None
+    cp = (w[:, None] * p).sum(0) / w.sum()
+    cq = (w[:, None] * q).sum(0) / w.sum()
+    h = ((p - cp) * w[:, None]).T @ (q - cq)
+    u, s, vt = np.linalg.svd(h)
+    if s[1] <= 1e-9 * s[0]:
+        return None
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = np.eye(4)
+    t[:3, :3], t[:3, 3] = r, cq - r @ cp
+    return t

@@ -33,6 +33,7 @@ from ._progress import progress_bar
 from ._validate import known_keys
 from .correspond import mutual_matches
 from .data.collate import PairDataset, PairSample, collate_pairs
+from .data.devsplit import fragment_id, guard_training, split_fragments
 from .data.selfsup import ScanCrop, scan_crops
 from .data.threedmatch import ThreeDMatchBenchmark
 from .data.training import TrainingPair, benchmark_pairs, fcgf_pairs
@@ -50,8 +51,13 @@ class TrainConfig:
     data_format: str = "benchmark"  # benchmark (3DMatch layout) | fcgf | kitti
     kitti_train: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
     benchmark: str = "3DMatch"
+    benchmarks_dir: str | None = None  # gt folders, when not inside the data folders
+    split: str | None = None  # dev-train: only dev-scene pairs / scans of fragments 0-29
+    init_weights: str | None = None  # start from a saved model (fine-tuning)
     val: str | None = None
+    val_split: str | None = None  # dev-val: validate on the dev scene's fragments 30-59
     val_pairs: int = 50
+    select: str = "fmr"  # best epoch by: fmr (then IR) | rr (validation RR, then FMR, IR)
     self_supervised: list[str] = field(default_factory=list)
     self_supervised_overlap: tuple[float, float] = (0.3, 0.7)
     out: str = "runs/lahnet"
@@ -94,6 +100,12 @@ class TrainConfig:
             raise ValueError(f"amp must be none, bf16 or fp16, got {cfg.amp!r}")
         if cfg.optimizer not in ("sgd", "adam", "adamw"):
             raise ValueError(f"optimizer must be sgd, adam or adamw, got {cfg.optimizer!r}")
+        if cfg.select not in ("fmr", "rr"):
+            raise ValueError(f"select must be fmr or rr, got {cfg.select!r}")
+        if cfg.split is not None:
+            split_fragments(cfg.split)
+        if cfg.val_split is not None:
+            split_fragments(cfg.val_split)
         if cfg.data_format not in ("benchmark", "fcgf", "kitti"):
             raise ValueError(
                 f"data_format must be benchmark, fcgf or kitti, got {cfg.data_format!r}"
@@ -135,18 +147,27 @@ def _dist() -> tuple[int, int]:
 
 
 def training_pairs(cfg: TrainConfig) -> list[TrainingPair | ScanCrop]:
+    """Every training item; none may be a dev-val fragment (:func:`devsplit.guard_training`)."""
     pairs: list[TrainingPair | ScanCrop] = []
+    keep = split_fragments(cfg.split) if cfg.split else None
     for d in cfg.data:
         if cfg.data_format == "fcgf":
             pairs += fcgf_pairs(d)
         elif cfg.data_format == "kitti":
             pairs += kitti_training_pairs(d, cfg.kitti_train)
         else:
-            pairs += benchmark_pairs(ThreeDMatchBenchmark(d, cfg.benchmark))
+            bench = ThreeDMatchBenchmark(d, cfg.benchmark, cfg.benchmarks_dir, split=cfg.split)
+            pairs += benchmark_pairs(bench)
     for d in cfg.self_supervised:
-        pairs += scan_crops(d, overlap=cfg.self_supervised_overlap)
+        crops = scan_crops(d, overlap=cfg.self_supervised_overlap)
+        if keep is not None:
+            crops = [c for c in crops if fragment_id(c.path) in keep]
+        pairs += crops
     if not pairs:
         raise ValueError("no training data: give --data DIR and/or --self-supervised DIR")
+    guard_training(
+        f for c in pairs for f in ([c.path] if isinstance(c, ScanCrop) else [c.source, c.target])
+    )
     return pairs
 
 
@@ -240,17 +261,22 @@ def load_checkpoint(
 
 
 @torch.no_grad()
-def validation_fmr(
+def validate(
     model: LAHNet, bench: ThreeDMatchBenchmark, cfg: TrainConfig, device: torch.device
-) -> tuple[float, float, float]:
-    """(FMR, mean inlier ratio, mean mutual share) over the first ``val_pairs`` pairs:
-    ``val_points`` random source voxels, their nearest target feature (non-mutual, as FCGF),
-    inliers within tau1 under the ground truth, FMR = share of pairs with IR > tau2. The
-    mutual share (sampled voxels whose match is mutual) exposes collapsed, "hub" features,
-    which starve RANSAC of correspondences while IR still looks fine."""
+) -> dict[str, float]:
+    """Validation over the first ``val_pairs`` pairs: ``val_points`` random source voxels,
+    their nearest target feature (non-mutual, as FCGF), inliers within tau1 under the ground
+    truth; ``fmr`` = share of pairs with IR > tau2, ``ir`` the mean IR. ``mutual`` (sampled
+    voxels whose match is mutual) exposes collapsed, "hub" features, which starve RANSAC of
+    correspondences while IR still looks fine. ``rr``: RANSAC on the mutual matches of
+    ``val_points`` voxels per cloud, registered when the gt.info RMSE <= 0.2 m, over pairs
+    with j - i > 1 (the benchmark's recall; nan without gt.info)."""
+    from .metrics import rmse_3dmatch
+    from .ransac import ransac
+
     was = model.training
     model.eval()
-    irs, mutual = [], []
+    irs, mutual, registered = [], [], []
     try:
         for k in range(min(cfg.val_pairs, len(bench))):
             p = bench[k]
@@ -268,9 +294,32 @@ def validation_fmr(
             d = np.linalg.norm(src - pts[1][nn[:, 1]], axis=1)
             irs.append(float((d < cfg.tau1).mean()))
             mutual.append(len(mutual_matches(fp[sel], fq, mutual=True)) / len(sel))
+            if p.info is None or p.consecutive:
+                continue
+            tsel = rng.choice(len(fq), min(len(fq), cfg.val_points), replace=False)
+            corr = mutual_matches(fp[sel], fq[tsel], mutual=True)
+            ok = False
+            if len(corr) >= 3:
+                corr = np.stack([sel[corr[:, 0]], tsel[corr[:, 1]]], 1)
+                est = ransac(pts[0], pts[1], corr, distance=2 * cfg.voxel_size, seed=k)
+                ok = rmse_3dmatch(est.transform, p.transform, p.info) <= 0.2
+            registered.append(ok)
     finally:
         model.train(was)
-    return float(np.mean(np.array(irs) > cfg.tau2)), float(np.mean(irs)), float(np.mean(mutual))
+    return {
+        "fmr": float(np.mean(np.array(irs) > cfg.tau2)),
+        "ir": float(np.mean(irs)),
+        "mutual": float(np.mean(mutual)),
+        "rr": float(np.mean(registered)) if registered else math.nan,
+    }
+
+
+def validation_fmr(
+    model: LAHNet, bench: ThreeDMatchBenchmark, cfg: TrainConfig, device: torch.device
+) -> tuple[float, float, float]:
+    """(FMR, mean inlier ratio, mean mutual share) of :func:`validate`."""
+    v = validate(model, bench, cfg, device)
+    return v["fmr"], v["ir"], v["mutual"]
 
 
 # -- training -----------------------------------------------------------------------------
@@ -308,7 +357,13 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)  # initial weights: the same on every rank
         mcfg = {"seed": cfg.seed, "voxel_size": cfg.voxel_size, **cfg.model}
-        self.model = LAHNet(LAHNetConfig.from_dict(mcfg)).to(self.device)
+        if cfg.init_weights:  # fine-tuning: the saved architecture, its weights
+            from .pipeline import resolve_model
+
+            self.model = resolve_model(cfg.init_weights).to(self.device)
+            self.model.config.voxel_size = cfg.voxel_size
+        else:
+            self.model = LAHNet(LAHNetConfig.from_dict(mcfg)).to(self.device)
         self.net: torch.nn.Module = self.model
         if self.world > 1:
             from torch.nn.parallel import DistributedDataParallel
@@ -329,7 +384,13 @@ class Trainer:
             raise ValueError(
                 f"{len(self.dataset)} training pairs cannot fill a batch of {cfg.batch_size}"
             )
-        self.val = ThreeDMatchBenchmark(cfg.val, cfg.benchmark) if cfg.val else None
+        self.val = (
+            ThreeDMatchBenchmark(
+                cfg.val, cfg.benchmark, cfg.benchmarks_dir, split=cfg.val_split
+            )
+            if cfg.val
+            else None
+        )
         self.state: dict[str, Any] = {"epoch": 0, "step": 0, "best_fmr": -1.0, "history": []}
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=cfg.amp == "fp16")
 
@@ -407,6 +468,7 @@ class Trainer:
             "val_fmr",
             "val_ir",
             "val_mutual",
+            "val_rr",
             "time",
         ]
         new = not path.exists()
@@ -416,7 +478,7 @@ class Trainer:
                 w.writeheader()
             w.writerow({c: row.get(c, "") for c in cols})
         if self._tb is not None:
-            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "val_mutual", "lr"):
+            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "val_mutual", "val_rr", "lr"):
                 if k in row:
                     self._tb.add_scalar(k, row[k], row["step"])
 
@@ -500,23 +562,28 @@ class Trainer:
             self.sched.step()
             self.state.update(epoch=epoch + 1, step=0)
             if self.val is not None and self.rank == 0:
-                fmr, ir, mut = validation_fmr(self.model, self.val, cfg, self.device)
-                self.state["history"].append(
-                    {"epoch": epoch + 1, "val_fmr": fmr, "val_ir": ir, "val_mutual": mut}
-                )
+                v = validate(self.model, self.val, cfg, self.device)
+                fmr, ir = v["fmr"], v["ir"]
+                vals = {f"val_{k}": x for k, x in v.items()}
+                self.state["history"].append({"epoch": epoch + 1, **vals})
                 self._log(
                     {
                         "epoch": epoch + 1,
                         "step": self._global_step(epoch + 1, 0),
-                        "val_fmr": fmr,
-                        "val_ir": ir,
-                        "val_mutual": mut,
+                        **vals,
                         "time": time.time(),
                     }
                 )
-                # Best by FMR, ties (common early on, when FMR is 0) broken by inlier ratio.
-                if (fmr, ir) > (self.state["best_fmr"], self.state.get("best_ir", -1.0)):
-                    self.state.update(best_fmr=fmr, best_ir=ir)
+                # Best by FMR, ties (common early on, when FMR is 0) broken by inlier ratio;
+                # select: rr puts validation registration recall first.
+                rr = v["rr"] if cfg.select == "rr" and not math.isnan(v["rr"]) else 0.0
+                best = (
+                    self.state.get("best_rr", -1.0),
+                    self.state["best_fmr"],
+                    self.state.get("best_ir", -1.0),
+                )
+                if (rr, fmr, ir) > best:
+                    self.state.update(best_rr=rr, best_fmr=fmr, best_ir=ir)
                     self._save(BEST)
             self._save(CHECKPOINT)
         return self.export()
@@ -581,6 +648,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         dest="self_supervised",
         help="folder of unlabelled scans to make crop pairs from (repeatable)",
     )
+    p.add_argument(
+        "--split", help="dev-train: use only the dev scene's fragments 0-29 of --data / scans"
+    )
+    p.add_argument("--val-split", dest="val_split", help="dev-val: validate on fragments 30-59")
+    p.add_argument(
+        "--benchmarks-dir", dest="benchmarks_dir", help="gt folders (3DMatch/, 3DLoMatch/)"
+    )
+    p.add_argument("--init-weights", dest="init_weights", help="fine-tune from a saved model")
     p.add_argument("--epochs", type=int)
     p.add_argument("--batch-size", type=int, dest="batch_size")
     p.add_argument("--workers", type=int)
@@ -603,6 +678,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     for key in (
         "data",
         "val",
+        "split",
+        "val_split",
+        "benchmarks_dir",
+        "init_weights",
         "self_supervised",
         "epochs",
         "batch_size",

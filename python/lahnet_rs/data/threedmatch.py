@@ -13,7 +13,7 @@ so ``source = cloud_bin_j``, ``target = cloud_bin_i``, ``transform`` maps source
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Collection, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,6 +90,9 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
     ``missing="error"`` (default) raises if a listed fragment is absent; ``"skip"`` keeps
     only pairs whose fragments exist (e.g. a partial copy of the test set); ``"keep"`` keeps
     every listed pair (paths ``None`` where absent: for counting and ground truth only).
+    ``fragments`` keeps only pairs with both ends in that set (a split, e.g.
+    ``devsplit.split_fragments("dev-val")``); ``split`` names a dev split directly (the dev
+    scene only, its fragments).
     """
 
     def __init__(
@@ -100,7 +103,15 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
         *,
         scenes: Sequence[str] | None = None,
         missing: str = "error",
+        fragments: Collection[int] | None = None,
+        split: str | None = None,
     ) -> None:
+        if split is not None:
+            from .devsplit import DEV_SCENE, split_fragments
+
+            fragments = split_fragments(split)
+            scenes = [DEV_SCENE] if scenes is None else scenes
+        self.fragments = None if fragments is None else frozenset(int(k) for k in fragments)
         if missing not in ("error", "skip", "keep"):
             raise ValueError(f"missing must be 'error', 'skip' or 'keep', got {missing!r}")
         self.data_root = Path(data_root)
@@ -131,6 +142,8 @@ class ThreeDMatchBenchmark(Sequence[Pair]):
         sdir = _scene_dir(self.data_root, scene)
         out = []
         for r in read_gt_log(gt / "gt.log"):
+            if self.fragments is not None and not {r.i, r.j} <= self.fragments:
+                continue
             src, tgt = _fragment(sdir, r.j), _fragment(sdir, r.i)
             if (src is None or tgt is None) and missing != "keep":
                 if missing == "skip":

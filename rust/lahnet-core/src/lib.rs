@@ -20,6 +20,7 @@ pub mod points;
 pub mod ransac;
 pub mod raycast;
 pub mod rng;
+pub mod sc2;
 pub mod se3;
 pub mod sfc;
 pub mod sort;

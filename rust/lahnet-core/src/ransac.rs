@@ -59,14 +59,14 @@ pub struct RansacResult {
 }
 
 /// Correspondence coordinates, single precision structure-of-arrays for scoring.
-struct Pairs {
-    p: Vec<Vector3<f64>>,
-    q: Vec<Vector3<f64>>,
-    soa: [Vec<f32>; 6],
+pub(crate) struct Pairs {
+    pub(crate) p: Vec<Vector3<f64>>,
+    pub(crate) q: Vec<Vector3<f64>>,
+    pub(crate) soa: [Vec<f32>; 6],
 }
 
 impl Pairs {
-    fn new(src: &[Point], tgt: &[Point], corr: &[[u32; 2]]) -> Self {
+    pub(crate) fn new(src: &[Point], tgt: &[Point], corr: &[[u32; 2]]) -> Self {
         let v = |x: &Point| Vector3::new(x[0] as f64, x[1] as f64, x[2] as f64);
         let p: Vec<_> = corr.iter().map(|c| v(&src[c[0] as usize])).collect();
         let q: Vec<_> = corr.iter().map(|c| v(&tgt[c[1] as usize])).collect();
@@ -77,12 +77,12 @@ impl Pairs {
         Self { p, q, soa }
     }
 
-    fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.p.len()
     }
 
     /// Number of pairs with squared residual below `d2` (vectorisable single precision).
-    fn count(&self, h: &Rigid, d2: f32) -> usize {
+    pub(crate) fn count(&self, h: &Rigid, d2: f32) -> usize {
         let r: [f32; 9] = std::array::from_fn(|k| h.r[(k / 3, k % 3)] as f32);
         let t: [f32; 3] = std::array::from_fn(|k| h.t[k] as f32);
         let [px, py, pz, qx, qy, qz] = &self.soa;
@@ -96,7 +96,7 @@ impl Pairs {
         n
     }
 
-    fn inliers(&self, h: &Rigid, d: f64) -> Vec<bool> {
+    pub(crate) fn inliers(&self, h: &Rigid, d: f64) -> Vec<bool> {
         self.p
             .iter()
             .zip(&self.q)
@@ -151,10 +151,16 @@ fn needed(inlier_ratio: f64, confidence: f64) -> f64 {
     ((1.0 - confidence).ln() / (1.0 - w3).ln()).ceil()
 }
 
-fn check(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &RansacParams) -> Result<()> {
+/// Checks shared by the estimators: enough correspondences, indices in range, finite points.
+pub(crate) fn check_correspondences(
+    src: &[Point],
+    tgt: &[Point],
+    corr: &[[u32; 2]],
+    what: &str,
+) -> Result<()> {
     if corr.len() < 3 {
         return invalid(format!(
-            "RANSAC needs at least 3 correspondences, got {}",
+            "{what} needs at least 3 correspondences, got {}",
             corr.len()
         ));
     }
@@ -171,7 +177,11 @@ fn check(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &RansacParams) ->
         ));
     }
     crate::points::check_finite(src)?;
-    crate::points::check_finite(tgt)?;
+    crate::points::check_finite(tgt)
+}
+
+fn check(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &RansacParams) -> Result<()> {
+    check_correspondences(src, tgt, corr, "RANSAC")?;
     if !(prm.distance.is_finite() && prm.distance > 0.0) {
         return invalid(format!(
             "distance must be a positive finite number, got {}",
@@ -235,18 +245,35 @@ pub fn ransac(
             }
         }
     }
-    let Some((_, _, mut h)) = best else {
-        return Ok(RansacResult {
-            transform: Rigid::identity().to_matrix(),
-            inliers: vec![false; n],
-            inlier_rmse: 0.0,
-            fitness: 0.0,
-            iterations: drawn,
-            success: false,
-        });
+    let Some((_, _, h)) = best else {
+        return Ok(failure(n, drawn));
     };
-    let mut inliers = pairs.inliers(&h, prm.distance);
-    for _ in 0..=prm.refine_rounds {
+    Ok(finish(&pairs, h, prm.distance, prm.refine_rounds, drawn))
+}
+
+/// The result of an estimator that found no hypothesis.
+pub(crate) fn failure(n: usize, iterations: usize) -> RansacResult {
+    RansacResult {
+        transform: Rigid::identity().to_matrix(),
+        inliers: vec![false; n],
+        inlier_rmse: 0.0,
+        fitness: 0.0,
+        iterations,
+        success: false,
+    }
+}
+
+/// `refine_rounds` of "inliers of `h`, least-squares refit", then the result of the best.
+pub(crate) fn finish(
+    pairs: &Pairs,
+    mut h: Rigid,
+    distance: f64,
+    refine_rounds: usize,
+    iterations: usize,
+) -> RansacResult {
+    let n = pairs.len();
+    let mut inliers = pairs.inliers(&h, distance);
+    for _ in 0..=refine_rounds {
         let (p, q): (Vec<_>, Vec<_>) = pairs
             .p
             .iter()
@@ -257,7 +284,7 @@ pub fn ransac(
             .unzip();
         match kabsch(&p, &q) {
             Some(refit) => {
-                let next = pairs.inliers(&refit, prm.distance);
+                let next = pairs.inliers(&refit, distance);
                 if next.iter().filter(|&&x| x).count() < 3 {
                     break;
                 }
@@ -276,7 +303,7 @@ pub fn ransac(
         .map(|((p, q), _)| (h.apply(p) - q).norm_squared())
         .collect();
     let count = residuals.len();
-    Ok(RansacResult {
+    RansacResult {
         transform: h.to_matrix(),
         inliers,
         inlier_rmse: if count > 0 {
@@ -285,9 +312,9 @@ pub fn ransac(
             0.0
         },
         fitness: count as f64 / n as f64,
-        iterations: drawn,
+        iterations,
         success: true,
-    })
+    }
 }
 
 #[cfg(test)]

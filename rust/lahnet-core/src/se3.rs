@@ -72,6 +72,55 @@ pub fn kabsch(p: &[Vector3<f64>], q: &[Vector3<f64>]) -> Option<Rigid> {
     Some(Rigid { r, t: cq - r * cp })
 }
 
+/// Weighted least squares: minimises `sum w_i |R p_i + t - q_i|^2` (weights >= 0, not all
+/// zero). `None` when the weighted points do not fix a rotation.
+pub fn kabsch_weighted(p: &[Vector3<f64>], q: &[Vector3<f64>], w: &[f64]) -> Option<Rigid> {
+    if p.len() != q.len() || p.len() != w.len() || p.len() < 3 {
+        return None;
+    }
+    let total: f64 = w.iter().sum();
+    if !(total > 0.0 && total.is_finite()) || w.iter().any(|&x| x < 0.0) {
+        return None;
+    }
+    let mut cp = Vector3::zeros();
+    let mut cq = Vector3::zeros();
+    for ((a, b), &x) in p.iter().zip(q).zip(w) {
+        cp += a * x;
+        cq += b * x;
+    }
+    cp /= total;
+    cq /= total;
+    let mut h = Matrix3::zeros();
+    for ((a, b), &x) in p.iter().zip(q).zip(w) {
+        h += (a - cp) * (b - cq).transpose() * x;
+    }
+    rotation_from_covariance(&h).map(|r| Rigid { r, t: cq - r * cp })
+}
+
+/// The proper rotation `R` maximising `tr(R H)` for a cross-covariance `H`, or `None` when
+/// `H` has rank below 2.
+fn rotation_from_covariance(h: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let svd = h.try_svd(true, true, 1e-12, 200)?;
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    let s = svd.singular_values;
+    let (mut smin, mut imin, smax) = (f64::INFINITY, 0, s.max());
+    for i in 0..3 {
+        if s[i] < smin {
+            smin = s[i];
+            imin = i;
+        }
+    }
+    let middle = s.sum() - smin - smax;
+    if smax <= 0.0 || smax.is_nan() || middle <= 1e-9 * smax {
+        return None;
+    }
+    let mut v = v_t.transpose();
+    if (v * u.transpose()).determinant() < 0.0 {
+        v.column_mut(imin).neg_mut();
+    }
+    Some(v * u.transpose())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -88,6 +137,24 @@ mod tests {
         let fit = kabsch(&p, &q).unwrap();
         assert!((fit.r - r).norm() < 1e-9 && (fit.t - t).norm() < 1e-9);
         assert!((fit.r.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn weighted_fit_ignores_zero_weight_outliers() {
+        let r = Rotation3::from_euler_angles(0.2, 0.5, -0.9).into_inner();
+        let t = Vector3::new(1.0, 0.0, -1.0);
+        let p: Vec<Vector3<f64>> = (0..8)
+            .map(|i| Vector3::new(i as f64, (i % 3) as f64, (i * i % 5) as f64))
+            .collect();
+        let mut q: Vec<Vector3<f64>> = p.iter().map(|x| r * x + t).collect();
+        q[7] += Vector3::new(5.0, -3.0, 2.0);
+        let mut w = vec![0.5; 8];
+        w[7] = 0.0;
+        let fit = kabsch_weighted(&p, &q, &w).unwrap();
+        assert!((fit.r - r).norm() < 1e-9 && (fit.t - t).norm() < 1e-9);
+        let plain = kabsch(&p[..7], &q[..7]).unwrap();
+        assert!((plain.r - fit.r).norm() < 1e-9);
+        assert!(kabsch_weighted(&p, &q, &[0.0; 8]).is_none());
     }
 
     #[test]

@@ -5,6 +5,7 @@ use crate::errors::run;
 use lahnet_core::knn::{self as search, Transform};
 use lahnet_core::matching::{self, Features};
 use lahnet_core::ransac::{self as core_ransac, RansacParams};
+use lahnet_core::sc2::{self as core_sc2, Sc2Params};
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -161,6 +162,61 @@ pub fn ransac<'py>(
         res.fitness,
         res.iterations,
         res.success,
+    ))
+}
+
+type Sc2Out<'py> = (
+    RansacOut<'py>,
+    Bound<'py, PyArray1<i64>>,
+    Vec<Vec<u32>>,
+    Option<usize>,
+);
+
+/// Spatial-compatibility estimation: `(ransac-like tuple, seeds (S,), consensus sets (per
+/// seed, seed first), index of the winning seed or None)`.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)]
+pub fn sc2<'py>(
+    py: Python<'py>,
+    src: PyReadonlyArray2<'py, f32>,
+    tgt: PyReadonlyArray2<'py, f32>,
+    correspondences: PyReadonlyArray2<'py, i64>,
+    distance: f64,
+    compat_distance: f64,
+    nms_radius: f64,
+    seed_ratio: f64,
+    k1: usize,
+    k2: usize,
+    power_iterations: usize,
+    refine_rounds: usize,
+) -> PyResult<Sc2Out<'py>> {
+    let (s, t) = (points(&src)?, points(&tgt)?);
+    let corr = pairs(&correspondences)?;
+    let prm = Sc2Params {
+        distance,
+        compat_distance,
+        nms_radius,
+        seed_ratio,
+        k1,
+        k2,
+        power_iterations,
+        refine_rounds,
+    };
+    let out = run(py, move || core_sc2::sc2(&s, &t, &corr, &prm))?;
+    let res = out.result;
+    let m: Vec<f64> = res.transform.iter().flatten().copied().collect();
+    Ok((
+        (
+            mat(py, m, 4)?,
+            vec1(py, res.inliers),
+            res.inlier_rmse,
+            res.fitness,
+            res.iterations,
+            res.success,
+        ),
+        vec1(py, out.seeds.into_iter().map(i64::from).collect()),
+        out.consensus,
+        out.best,
     ))
 }
 

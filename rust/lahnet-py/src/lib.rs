@@ -44,7 +44,7 @@ mod _native {
     use pyo3::prelude::*;
 
     #[pymodule_export]
-    use super::estimation::{icp, knn, mutual_matches, overlap_ratio, radius_pairs, ransac};
+    use super::estimation::{icp, knn, mutual_matches, overlap_ratio, radius_pairs, ransac, sc2};
     #[pymodule_export]
     use super::geometry::{lsh_projections, partition, random_frame, schemes, voxel_downsample};
     #[pymodule_export]

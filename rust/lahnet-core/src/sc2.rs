@@ -1,0 +1,565 @@
+//! Spatial-compatibility estimation in the manner of SC²-PCR (Chen et al., CVPR 2022).
+//!
+//! Two correspondences `i, j` are compatible when a rigid motion can map both: their source
+//! and target edge lengths agree, `| |p_i - p_j| - |q_i - q_j| | < compat_distance`. Inliers
+//! are all compatible with each other, outliers rarely, so inliers form a dense cluster of
+//! the compatibility graph. The estimator:
+//! 1. the first-order compatibility `C` (a bit matrix, `K^2 / 8` bytes: 12.5 MB at K = 10^4;
+//!    no dense float matrix is ever built), `C_ii = 0`;
+//! 2. a spectral score: the leading eigenvector of `C` by power iteration;
+//! 3. seeds: correspondences whose score is the largest within `nms_radius` (source space),
+//!    best first, at most `seed_ratio * K`;
+//! 4. per seed `s`, a two-stage consensus set: `s` and the `k1 - 1` correspondences with the
+//!    largest second-order compatibility `SC2[s, j] = C_sj * |{m : C_sm and C_mj}|` (popcounts
+//!    of bit rows), then `s` and the `k2 - 1` members with the largest second-order
+//!    compatibility inside the first set;
+//! 5. a weighted Kabsch fit per set (weights: leading eigenvector of the set's soft
+//!    compatibility `max(0, 1 - d^2 / compat_distance^2)`), every hypothesis scored by its
+//!    inlier count over all K under `distance`, the best refit on its inliers.
+//!
+//! Ties are broken by index everywhere and every parallel step writes per-index results, so
+//! the output does not depend on the number of threads. No random choice is made.
+
+use crate::error::{invalid, Error, Result};
+use crate::points::Point;
+use crate::ransac::{check_correspondences, failure, finish, Pairs, RansacResult};
+use crate::se3::kabsch_weighted;
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+/// Largest K accepted: the bit matrix of 40 000 correspondences is 200 MB.
+pub const MAX_CORRESPONDENCES: usize = 40_000;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sc2Params {
+    /// Inlier threshold on the residual `|R p + t - q|` (metres), for scoring and refits.
+    pub distance: f64,
+    /// Edge-length difference below which two correspondences are compatible (metres).
+    pub compat_distance: f64,
+    /// Non-maximum suppression radius of the seeds, in source space (metres).
+    pub nms_radius: f64,
+    /// At most `ceil(seed_ratio * K)` seeds.
+    pub seed_ratio: f64,
+    /// First-stage consensus set size (seed included).
+    pub k1: usize,
+    /// Second-stage consensus set size (seed included), `3 <= k2 <= k1`.
+    pub k2: usize,
+    /// Power iterations of the spectral score.
+    pub power_iterations: usize,
+    /// Rounds of "inliers, then refit" on the best hypothesis.
+    pub refine_rounds: usize,
+}
+
+impl Default for Sc2Params {
+    fn default() -> Self {
+        Self {
+            distance: 0.1,
+            compat_distance: 0.1,
+            nms_radius: 0.1,
+            seed_ratio: 0.2,
+            k1: 30,
+            k2: 20,
+            power_iterations: 20,
+            refine_rounds: 3,
+        }
+    }
+}
+
+/// The estimate (`iterations` = hypotheses scored) and what led to it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sc2Output {
+    pub result: RansacResult,
+    /// Seed correspondences, best score first.
+    pub seeds: Vec<u32>,
+    /// Per seed, its final (second-stage) consensus set, seed first.
+    pub consensus: Vec<Vec<u32>>,
+    /// Index into `seeds` of the hypothesis that won (None when none was valid).
+    pub best: Option<usize>,
+}
+
+/// The first-order compatibility bit matrix, one row of `words` u64 per correspondence.
+pub struct Compatibility {
+    k: usize,
+    words: usize,
+    bits: Vec<u64>,
+}
+
+impl Compatibility {
+    fn row(&self, i: usize) -> &[u64] {
+        &self.bits[i * self.words..(i + 1) * self.words]
+    }
+
+    pub fn get(&self, i: usize, j: usize) -> bool {
+        self.bits[i * self.words + j / 64] >> (j % 64) & 1 == 1
+    }
+
+    /// Calls `f(j)` for every `j` set in row `i`, ascending.
+    #[inline]
+    fn for_ones(&self, i: usize, mut f: impl FnMut(usize)) {
+        for (w, &word) in self.row(i).iter().enumerate() {
+            let mut x = word;
+            while x != 0 {
+                f(w * 64 + x.trailing_zeros() as usize);
+                x &= x - 1;
+            }
+        }
+    }
+
+    /// `|{m : C_im and C_mj}|`.
+    #[inline]
+    fn common(&self, i: usize, j: usize) -> u32 {
+        popcount_and(self.row(i), self.row(j))
+    }
+
+    pub fn len(&self) -> usize {
+        self.k
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.k == 0
+    }
+}
+
+/// Popcount of `a & b`, with the POPCNT instruction where the CPU has it.
+fn popcount_and(a: &[u64], b: &[u64]) -> u32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("popcnt") {
+            // SAFETY: the CPU supports POPCNT (checked just above).
+            return unsafe { popcount_and_popcnt(a, b) };
+        }
+    }
+    a.iter().zip(b).map(|(x, y)| (x & y).count_ones()).sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "popcnt")]
+unsafe fn popcount_and_popcnt(a: &[u64], b: &[u64]) -> u32 {
+    a.iter().zip(b).map(|(x, y)| (x & y).count_ones()).sum()
+}
+
+/// Source and target edge lengths of `(i, j)` in single precision (the order of operations
+/// is fixed: `(dx*dx + dy*dy) + dz*dz`, so the numpy reference reproduces every bit).
+fn edge_lengths(soa: &[Vec<f32>; 6], i: usize, j: usize) -> (f32, f32) {
+    let d = |a: usize| soa[a][i] - soa[a][j];
+    let (sx, sy, sz, tx, ty, tz) = (d(0), d(1), d(2), d(3), d(4), d(5));
+    (
+        (sx * sx + sy * sy + sz * sz).sqrt(),
+        (tx * tx + ty * ty + tz * tz).sqrt(),
+    )
+}
+
+/// `C_ij = | |p_i - p_j| - |q_i - q_j| | < compat_distance` for `i != j`. Per row, the
+/// comparisons are computed 64 at a time into a flag buffer (a loop the compiler
+/// vectorises, square roots included), then packed into bits.
+pub(crate) fn compatibility(pairs: &Pairs, compat_distance: f64) -> Compatibility {
+    let k = pairs.len();
+    let words = k.div_ceil(64);
+    let thr = compat_distance as f32;
+    let [px, py, pz, qx, qy, qz] = &pairs.soa;
+    let mut bits = vec![0u64; k * words];
+    bits.par_chunks_mut(words.max(1))
+        .enumerate()
+        .for_each(|(i, row)| {
+            let (ax, ay, az, bx, by, bz) = (px[i], py[i], pz[i], qx[i], qy[i], qz[i]);
+            let mut flags = [0u8; 64];
+            for (w, word) in row.iter_mut().enumerate() {
+                let lo = w * 64;
+                let n = 64.min(k - lo);
+                let js = lo..lo + n;
+                let (cx, cy, cz) = (&px[js.clone()], &py[js.clone()], &pz[js.clone()]);
+                let (dx, dy, dz) = (&qx[js.clone()], &qy[js.clone()], &qz[js]);
+                for b in 0..n {
+                    let (sx, sy, sz) = (ax - cx[b], ay - cy[b], az - cz[b]);
+                    let (tx, ty, tz) = (bx - dx[b], by - dy[b], bz - dz[b]);
+                    let ds = (sx * sx + sy * sy + sz * sz).sqrt();
+                    let dt = (tx * tx + ty * ty + tz * tz).sqrt();
+                    flags[b] = ((ds - dt).abs() < thr) as u8;
+                }
+                *word = flags[..n]
+                    .iter()
+                    .enumerate()
+                    .fold(0u64, |x, (b, &f)| x | (f as u64) << b);
+            }
+            row[i / 64] &= !(1u64 << (i % 64));
+        });
+    Compatibility { k, words, bits }
+}
+
+/// Leading eigenvector of `C` (power iteration from the all-ones vector, unit norm).
+pub(crate) fn spectral_score(c: &Compatibility, iterations: usize) -> Vec<f64> {
+    let mut v = vec![1.0f64; c.k];
+    for _ in 0..iterations {
+        let w: Vec<f64> = (0..c.k)
+            .into_par_iter()
+            .map(|i| {
+                let mut acc = 0.0;
+                c.for_ones(i, |j| acc += v[j]);
+                acc
+            })
+            .collect();
+        let norm = w.iter().fold(0.0, |acc, x| acc + x * x).sqrt();
+        if norm == 0.0 {
+            return vec![0.0; c.k];
+        }
+        v = w.into_iter().map(|x| x / norm).collect();
+    }
+    v
+}
+
+/// Correspondences whose score is >= every score within `radius` of their source point,
+/// sorted by (score descending, index ascending), at most `max_seeds`.
+pub(crate) fn pick_seeds(pairs: &Pairs, score: &[f64], radius: f64, max_seeds: usize) -> Vec<u32> {
+    let key = |p: &Vector3<f64>| (p / radius).map(|x| x.floor() as i64);
+    let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+    for (i, p) in pairs.p.iter().enumerate() {
+        let c = key(p);
+        grid.entry((c[0], c[1], c[2])).or_default().push(i as u32);
+    }
+    let r2 = radius * radius;
+    let mut seeds: Vec<u32> = (0..pairs.len())
+        .into_par_iter()
+        .filter(|&i| {
+            let c = key(&pairs.p[i]);
+            for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        let Some(cell) = grid.get(&(c[0] + dx, c[1] + dy, c[2] + dz)) else {
+                            continue;
+                        };
+                        for &j in cell {
+                            let j = j as usize;
+                            if (pairs.p[i] - pairs.p[j]).norm_squared() < r2 && score[j] > score[i]
+                            {
+                                return false;
+                            }
+                        }
+                    }
+                }
+            }
+            true
+        })
+        .map(|i| i as u32)
+        .collect();
+    seeds.sort_by(|&a, &b| {
+        score[b as usize]
+            .total_cmp(&score[a as usize])
+            .then(a.cmp(&b))
+    });
+    seeds.truncate(max_seeds);
+    seeds
+}
+
+/// `s` followed by the `k - 1` candidates of largest `value`, ties by lower index.
+fn top(s: usize, mut cand: Vec<(u32, usize)>, k: usize) -> Vec<usize> {
+    let by = |a: &(u32, usize), b: &(u32, usize)| b.0.cmp(&a.0).then(a.1.cmp(&b.1));
+    let take = (k - 1).min(cand.len());
+    if take < cand.len() && take > 0 {
+        cand.select_nth_unstable_by(take - 1, by);
+        cand.truncate(take);
+    } else if take == 0 {
+        cand.clear();
+    }
+    cand.sort_by(by);
+    std::iter::once(s).chain(cand.into_iter().map(|x| x.1)).collect()
+}
+
+/// The two-stage consensus set of seed `s`.
+pub(crate) fn consensus(c: &Compatibility, s: usize, k1: usize, k2: usize) -> Vec<usize> {
+    let mut first: Vec<(u32, usize)> = Vec::new();
+    c.for_ones(s, |j| first.push((c.common(s, j), j)));
+    let set1 = top(s, first, k1);
+    // Inside set1 every member is compatible with s, so SC2_local[s, m] counts the other
+    // members compatible with m.
+    let second: Vec<(u32, usize)> = set1[1..]
+        .iter()
+        .map(|&m| {
+            let n = set1[1..]
+                .iter()
+                .filter(|&&x| x != m && c.get(m, x))
+                .count();
+            (n as u32, m)
+        })
+        .collect();
+    top(s, second, k2)
+}
+
+/// Weights of a consensus set: leading eigenvector of its soft compatibility.
+fn set_weights(pairs: &Pairs, set: &[usize], compat_distance: f64, iterations: usize) -> Vec<f64> {
+    let n = set.len();
+    let thr2 = compat_distance * compat_distance;
+    let mut m = vec![0.0f64; n * n];
+    for a in 0..n {
+        for b in 0..n {
+            if a != b {
+                let (ds, dt) = edge_lengths(&pairs.soa, set[a], set[b]);
+                let d = (ds - dt) as f64;
+                m[a * n + b] = (1.0 - d * d / thr2).max(0.0);
+            }
+        }
+    }
+    let mut v = vec![1.0f64; n];
+    for _ in 0..iterations {
+        let w: Vec<f64> = (0..n)
+            .map(|a| (0..n).fold(0.0, |acc, b| acc + m[a * n + b] * v[b]))
+            .collect();
+        let norm = w.iter().fold(0.0, |acc, x| acc + x * x).sqrt();
+        if norm == 0.0 {
+            return vec![1.0; n];
+        }
+        v = w.into_iter().map(|x| x / norm).collect();
+    }
+    v
+}
+
+fn check(k: usize, prm: &Sc2Params) -> Result<()> {
+    if k > MAX_CORRESPONDENCES {
+        return Err(Error::TooLarge(format!(
+            "sc2 takes at most {MAX_CORRESPONDENCES} correspondences (a {k}^2 bit matrix), got \
+             {k}: sample fewer points"
+        )));
+    }
+    for (name, v) in [
+        ("distance", prm.distance),
+        ("compat_distance", prm.compat_distance),
+        ("nms_radius", prm.nms_radius),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return invalid(format!("{name} must be a positive finite number, got {v}"));
+        }
+    }
+    if !(prm.seed_ratio > 0.0 && prm.seed_ratio <= 1.0) {
+        return invalid(format!(
+            "seed_ratio must be in (0, 1], got {}",
+            prm.seed_ratio
+        ));
+    }
+    if prm.k2 < 3 || prm.k1 < prm.k2 || prm.k1 > 1000 {
+        return invalid(format!(
+            "need 3 <= k2 <= k1 <= 1000, got k1 = {}, k2 = {}",
+            prm.k1, prm.k2
+        ));
+    }
+    if prm.power_iterations == 0 || prm.power_iterations > 1000 {
+        return invalid(format!(
+            "power_iterations must be in 1..=1000, got {}",
+            prm.power_iterations
+        ));
+    }
+    if prm.refine_rounds > 1000 {
+        return invalid(format!(
+            "refine_rounds must be at most 1000, got {}",
+            prm.refine_rounds
+        ));
+    }
+    Ok(())
+}
+
+/// Estimates the source-to-target transform from correspondences `(source, target)`.
+pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> Result<Sc2Output> {
+    check_correspondences(src, tgt, corr, "sc2")?;
+    check(corr.len(), prm)?;
+    let pairs = Pairs::new(src, tgt, corr);
+    let k = pairs.len();
+    let c = compatibility(&pairs, prm.compat_distance);
+    let score = spectral_score(&c, prm.power_iterations);
+    let max_seeds = ((prm.seed_ratio * k as f64).ceil() as usize).max(1);
+    let seeds = pick_seeds(&pairs, &score, prm.nms_radius, max_seeds);
+    let d2 = (prm.distance * prm.distance) as f32;
+    let hyps: Vec<(Vec<u32>, Option<(usize, crate::se3::Rigid)>)> = seeds
+        .par_iter()
+        .map(|&s| {
+            let set = consensus(&c, s as usize, prm.k1, prm.k2);
+            let w = set_weights(&pairs, &set, prm.compat_distance, prm.power_iterations);
+            let p: Vec<_> = set.iter().map(|&i| pairs.p[i]).collect();
+            let q: Vec<_> = set.iter().map(|&i| pairs.q[i]).collect();
+            let h = kabsch_weighted(&p, &q, &w).map(|h| (pairs.count(&h, d2), h));
+            (set.into_iter().map(|i| i as u32).collect(), h)
+        })
+        .collect();
+    let best = hyps
+        .iter()
+        .enumerate()
+        .filter_map(|(n, (_, h))| h.as_ref().map(|(count, _)| (*count, n)))
+        .max_by(|a, b| a.0.cmp(&b.0).then(b.1.cmp(&a.1)))
+        .map(|(_, n)| n);
+    let result = match best {
+        Some(n) => finish(
+            &pairs,
+            hyps[n].1.expect("valid").1,
+            prm.distance,
+            prm.refine_rounds,
+            hyps.len(),
+        ),
+        None => failure(k, hyps.len()),
+    };
+    Ok(Sc2Output {
+        result,
+        seeds,
+        consensus: hyps.into_iter().map(|(s, _)| s).collect(),
+        best,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+    use crate::se3::Rigid;
+    use nalgebra::Rotation3;
+
+    fn scene(n: usize, outliers: f64, seed: u64) -> (Vec<Point>, Vec<Point>, Vec<[u32; 2]>, Rigid) {
+        let mut rng = SplitMix64::new(seed);
+        let truth = Rigid {
+            r: Rotation3::from_euler_angles(0.4, -0.2, 1.3).into_inner(),
+            t: Vector3::new(0.3, -0.5, 1.2),
+        };
+        let src: Vec<Point> = (0..n)
+            .map(|_| [0, 1, 2].map(|_| (rng.uniform() * 3.0) as f32))
+            .collect();
+        let mut tgt: Vec<Point> = src
+            .iter()
+            .map(|p| {
+                let y = truth.apply(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                [y[0] as f32, y[1] as f32, y[2] as f32]
+            })
+            .collect();
+        for q in tgt.iter_mut() {
+            if rng.uniform() < outliers {
+                *q = [0, 1, 2].map(|_| (rng.uniform() * 3.0) as f32);
+            }
+        }
+        let corr = (0..n as u32).map(|i| [i, i]).collect();
+        (src, tgt, corr, truth)
+    }
+
+    #[test]
+    fn recovers_the_transform_at_95_percent_outliers_on_any_thread_count() {
+        let (src, tgt, corr, truth) = scene(3000, 0.95, 3);
+        let prm = Sc2Params::default();
+        let out = sc2(&src, &tgt, &corr, &prm).unwrap();
+        assert!(out.result.success);
+        let expect = truth.to_matrix();
+        for (row, want) in out.result.transform.iter().zip(&expect) {
+            for (v, w) in row.iter().zip(want) {
+                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
+            }
+        }
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| sc2(&src, &tgt, &corr, &prm).unwrap());
+        assert_eq!(one, out);
+    }
+
+    #[test]
+    fn compatibility_is_symmetric_with_empty_diagonal() {
+        let (src, tgt, corr, _) = scene(130, 0.5, 5);
+        let pairs = Pairs::new(&src, &tgt, &corr);
+        let c = compatibility(&pairs, 0.1);
+        for i in 0..130 {
+            assert!(!c.get(i, i));
+            for j in 0..130 {
+                assert_eq!(c.get(i, j), c.get(j, i));
+            }
+        }
+        // Inliers (target = truth(source)) are pairwise compatible.
+        let (_, _, _, truth) = scene(130, 0.5, 5);
+        let inl: Vec<usize> = (0..130)
+            .filter(|&i| (truth.apply(&pairs.p[i]) - pairs.q[i]).norm() < 1e-4)
+            .collect();
+        assert!(inl.len() > 30, "{}", inl.len());
+        for &i in &inl {
+            for &j in &inl {
+                assert_eq!(c.get(i, j), i != j);
+            }
+        }
+    }
+
+    #[test]
+    fn consensus_sets_start_with_their_seed() {
+        let (src, tgt, corr, _) = scene(500, 0.8, 9);
+        let out = sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();
+        assert!(!out.seeds.is_empty());
+        for (s, set) in out.seeds.iter().zip(&out.consensus) {
+            assert_eq!(set[0], *s);
+            assert!(set.len() <= 20);
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let pts = vec![[0.0f32; 3]; 5];
+        let corr = [[0, 0], [1, 1], [2, 2]];
+        assert!(sc2(&pts, &pts, &corr[..2], &Sc2Params::default()).is_err());
+        assert!(sc2(&pts, &pts, &[[0, 0], [1, 1], [7, 2]], &Sc2Params::default()).is_err());
+        for bad in [
+            Sc2Params {
+                distance: f64::NAN,
+                ..Default::default()
+            },
+            Sc2Params {
+                k2: 2,
+                ..Default::default()
+            },
+            Sc2Params {
+                k1: 10,
+                k2: 11,
+                ..Default::default()
+            },
+            Sc2Params {
+                seed_ratio: 0.0,
+                ..Default::default()
+            },
+            Sc2Params {
+                power_iterations: 0,
+                ..Default::default()
+            },
+        ] {
+            assert!(sc2(&pts, &pts, &corr, &bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn degenerate_input_fails_cleanly() {
+        let pts: Vec<Point> = (0..40).map(|i| [i as f32 * 0.1, 0.0, 0.0]).collect();
+        let corr: Vec<[u32; 2]> = (0..40).map(|i| [i, i]).collect();
+        let out = sc2(&pts, &pts, &corr, &Sc2Params::default()).unwrap();
+        assert!(!out.result.success);
+        assert_eq!(out.result.transform, Rigid::identity().to_matrix());
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn stage_times() {
+        let mut rng = crate::rng::SplitMix64::new(1);
+        let k = 5000;
+        let src: Vec<Point> = (0..k).map(|_| [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32)).collect();
+        let tgt: Vec<Point> = (0..k).map(|i| if i % 20 == 0 { src[i] } else { [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32) }).collect();
+        let corr: Vec<[u32; 2]> = (0..k as u32).map(|i| [i, i]).collect();
+        let pairs = Pairs::new(&src, &tgt, &corr);
+        let t = std::time::Instant::now();
+        let c = compatibility(&pairs, 0.1);
+        eprintln!("compat {:?}", t.elapsed());
+        let nnz: usize = c.bits.iter().map(|x| x.count_ones() as usize).sum();
+        eprintln!("nnz {nnz}");
+        let t = std::time::Instant::now();
+        let score = spectral_score(&c, 20);
+        eprintln!("spectral {:?}", t.elapsed());
+        let t = std::time::Instant::now();
+        let seeds = pick_seeds(&pairs, &score, 0.1, 1000);
+        eprintln!("seeds {:?} {}", t.elapsed(), seeds.len());
+        let t = std::time::Instant::now();
+        let sets: Vec<_> = seeds.par_iter().map(|&s| consensus(&c, s as usize, 30, 20)).collect();
+        eprintln!("consensus {:?} {}", t.elapsed(), sets.len());
+        let t = std::time::Instant::now();
+        sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();
+        eprintln!("total {:?}", t.elapsed());
+    }
+}

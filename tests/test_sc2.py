@@ -1,0 +1,140 @@
+"""The spatial-compatibility estimator (sc2) against its numpy reference, on real pairs
+drowned in outliers, and on bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+from lahnet_rs import reference
+from lahnet_rs.metrics import rre, rte
+
+
+def _scene(rng: np.random.Generator, k: int, outliers: float):
+    src = rng.uniform(0, 2, (k, 3)).astype(np.float32)
+    a = rng.uniform(-np.pi, np.pi)
+    c, s = np.cos(a), np.sin(a)
+    gt = np.array([[c, -s, 0, 0.3], [s, c, 0, -0.2], [0, 0, 1, 0.1], [0, 0, 0, 1.0]])
+    tgt = (src @ gt[:3, :3].T + gt[:3, 3] + rng.normal(0, 0.01, (k, 3))).astype(np.float32)
+    bad = rng.random(k) < outliers
+    tgt[bad] = rng.uniform(0, 2, (int(bad.sum()), 3))
+    return src, tgt, np.stack([np.arange(k)] * 2, 1), gt
+
+
+def _refit(src, tgt, corr, h, distance, rounds):
+    """The refinement of ransac.rs::finish with the reference Kabsch."""
+    p = src[corr[:, 0]].astype(np.float64)
+    q = tgt[corr[:, 1]].astype(np.float64)
+
+    def inl(t):
+        return np.linalg.norm(p @ t[:3, :3].T + t[:3, 3] - q, axis=1) < distance
+
+    keep = inl(h)
+    for _ in range(rounds + 1):
+        t = reference.weighted_kabsch(p[keep], q[keep], np.ones(int(keep.sum())))
+        if t is None or inl(t).sum() < 3:
+            break
+        h, keep = t, inl(t)
+    return h, keep
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("outliers", [0.5, 0.8])
+def test_equals_the_numpy_reference(seed, outliers):
+    rng = np.random.default_rng(seed)
+    src, tgt, corr, _ = _scene(rng, 240, outliers)
+    kw = dict(distance=0.08, compat_distance=0.06, nms_radius=0.15, k1=12, k2=8)
+    got = lr.sc2(src, tgt, corr, **kw, refine_rounds=2)
+    want = reference.sc2(src, tgt, corr, **kw)
+    assert list(got.seeds) == want["seeds"]
+    assert got.consensus == want["consensus"]
+    assert got.best == want["best"]
+    assert got.iterations == len(want["seeds"])
+    h, keep = _refit(src, tgt, corr, want["hypotheses"][want["best"]], 0.08, 2)
+    np.testing.assert_allclose(got.transform, h, atol=1e-6)
+    np.testing.assert_array_equal(got.inliers, keep)
+
+
+def test_compatibility_matches_the_reference_bit_for_bit():
+    rng = np.random.default_rng(4)
+    src, tgt, corr, _ = _scene(rng, 150, 0.6)
+    res = lr.sc2(src, tgt, corr, distance=0.1, k1=150, k2=150, seed_ratio=1.0)
+    c = reference.sc2_compatibility(src.astype(np.float64), tgt.astype(np.float64), 0.1)
+    want = reference.sc2(
+        src, tgt, corr, distance=0.1, compat_distance=0.1, nms_radius=0.1, k1=150, k2=150,
+        seed_ratio=1.0,
+    )
+    # With k1 = k2 = K a seed's set is the seed and every correspondence compatible with it.
+    for s, got in zip(res.seeds, res.consensus, strict=True):
+        assert sorted(got) == sorted([int(s), *np.flatnonzero(c[s]).tolist()])
+    assert res.consensus == want["consensus"]
+
+
+@pytest.mark.parametrize("outlier_share", [0.90, 0.95, 0.99])
+@pytest.mark.parametrize("pair", [0, 1, 2])
+def test_recovers_real_pairs_through_outliers(contaminated, pair, outlier_share):
+    for seed in (0, 1):
+        src, tgt, corr, gt = contaminated(pair, outlier_share, seed)
+        res = lr.sc2(src, tgt, corr, distance=0.05)
+        assert res.success
+        assert rre(res.transform, gt) < 1.0 and rte(res.transform, gt) < 0.03, (
+            pair,
+            outlier_share,
+            seed,
+            rre(res.transform, gt),
+            rte(res.transform, gt),
+        )
+        truth = lr.metrics.inlier_ratio(src, tgt, corr, gt, tau1=0.05)
+        assert res.fitness == pytest.approx(truth, abs=0.01)
+
+
+def test_same_result_on_any_thread_count(contaminated):
+    src, tgt, corr, _ = contaminated(1, 0.95, 3)
+    with lr.num_threads(1):
+        one = lr.sc2(src, tgt, corr)
+    with lr.num_threads(2):
+        two = lr.sc2(src, tgt, corr)
+    np.testing.assert_array_equal(one.transform, two.transform)
+    np.testing.assert_array_equal(one.seeds, two.seeds)
+    assert one.consensus == two.consensus
+
+
+def test_estimate_and_register_take_the_estimator(contaminated):
+    src, tgt, corr, gt = contaminated(0, 0.95, 0)
+    reg = lr.estimate(src, tgt, corr, distance=0.05, estimator="sc2")
+    assert isinstance(reg.ransac, lr.Sc2Result)
+    assert rre(reg.transform, gt) < 1.0 and "sc2" in reg.timings
+    with pytest.raises(ValueError, match="estimator"):
+        lr.estimate(src, tgt, corr, estimator="magic")
+
+
+def test_degenerate_and_bad_input():
+    line = np.stack([np.linspace(0, 1, 30)] * 3, axis=1).astype(np.float32)
+    corr = np.stack([np.arange(30), np.arange(30)], axis=1)
+    res = lr.sc2(line, line, corr)
+    assert not res.success and not res.inliers.any()
+    np.testing.assert_array_equal(res.transform, np.eye(4))
+    pts = np.zeros((5, 3), np.float32)
+    three = np.array([[0, 0], [1, 1], [2, 2]])
+    with pytest.raises(ValueError, match="at least 3"):
+        lr.sc2(pts, pts, three[:2])
+    with pytest.raises(ValueError, match="out of range"):
+        lr.sc2(pts, pts, np.array([[0, 0], [1, 1], [9, 2]]))
+    with pytest.raises(ValueError, match="k2"):
+        lr.sc2(pts, pts, three, k1=4, k2=5)
+    with pytest.raises(ValueError, match="k1"):
+        lr.sc2(pts, pts, three, k1=10**9)
+    with pytest.raises(ValueError, match="distance"):
+        lr.sc2(pts, pts, three, distance=float("nan"))
+    with pytest.raises(ValueError, match="seed_ratio"):
+        lr.sc2(pts, pts, three, seed_ratio=2.0)
+    with pytest.raises(TypeError):
+        lr.sc2(pts, pts, three.astype(np.float64))
+    nan = pts.copy()
+    nan[1, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        lr.sc2(nan, pts, three)
+    big = np.zeros((40_001, 2), np.int64)
+    with pytest.raises(ValueError, match="at most 40000"):
+        lr.sc2(pts, pts, big)
