@@ -117,11 +117,10 @@ def bench_knn(rows: list, clouds: list, scipy_spatial, pykdtree) -> None:
     )
 
 
-def contaminated_pairs(root: Path, count: int):
+def contaminated_pairs(root: Path, count: int, shares=(0.7, 0.8, 0.9, 0.95)):
     """(src, tgt, corr, gt, label) instances: GT correspondences of the real pairs at
     2.5 cm, mixed with random pairs at several outlier shares, 5000 in all."""
     recs = lr.read_gt_log(root / "gt_pairs.log")
-    shares = (0.7, 0.8, 0.9, 0.95)
     seeds = range(math.ceil(count / (len(recs) * len(shares))))
     vox = {
         i: lr.voxel_downsample(lr.read_points(root / f"cloud_bin_{i}.ply"), 0.025)
@@ -204,6 +203,41 @@ def bench_ransac(rows: list, root: Path, count: int, o3d) -> None:
         )
 
 
+def bench_sc2(rows: list, root: Path, count: int) -> None:
+    """sc2 vs our RANSAC (50k cap) on the same contaminated real pairs, up to 99 % outliers."""
+    cases = list(contaminated_pairs(root, count, shares=(0.7, 0.9, 0.95, 0.97, 0.99)))
+    print(f"\nsc2 vs ransac on {len(cases)} contaminated real pairs (5000 correspondences)")
+    print(f"{'outliers':>9}{'pairs':>6}{'sc2 ok':>8}{'ms/pair':>9}{'ransac ok':>10}{'ms/pair':>9}")
+    by: dict[float, dict[str, list]] = {}
+    for src, tgt, corr, gt, share in cases:
+        rec = by.setdefault(share, {"sc2": [], "sc2_t": [], "ra": [], "ra_t": []})
+        for key, fn, kw in (
+            ("sc2", lr.sc2, {}),
+            ("ra", lr.ransac, {"max_iterations": 50_000}),
+        ):
+            t = time.perf_counter()
+            res = fn(src, tgt, corr, distance=0.05, **kw)
+            rec[key + "_t"].append(time.perf_counter() - t)
+            rec[key].append(rre(res.transform, gt) < 5 and rte(res.transform, gt) < 0.1)
+    for share, rec in sorted(by.items()):
+        n = len(rec["sc2"])
+        rows.append(
+            {
+                "op": "sc2",
+                "outliers": share,
+                "pairs": n,
+                "sc2_success": sum(rec["sc2"]),
+                "sc2_s": float(np.mean(rec["sc2_t"])),
+                "ransac_success": sum(rec["ra"]),
+                "ransac_s": float(np.mean(rec["ra_t"])),
+            }
+        )
+        print(
+            f"{share:>9.0%}{n:>6}{sum(rec['sc2']):>5}/{n:<2}{np.mean(rec['sc2_t']) * 1e3:>9.1f}"
+            f"{sum(rec['ra']):>7}/{n:<2}{np.mean(rec['ra_t']) * 1e3:>9.1f}"
+        )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--shared", default=str(Path(__file__).resolve().parents[2] / "shared"))
@@ -230,6 +264,7 @@ def main() -> int:
         clouds = [lr.read_points(root / f"cloud_bin_{i}.ply") for i in (0, 1)]
         bench_knn(rows, clouds, scipy_spatial, pykdtree)
         bench_ransac(rows, root, args.pairs, o3d)
+        bench_sc2(rows, root, args.pairs)
     else:
         print(f"\nno real fragments at {root}: 3D search and RANSAC benchmarks skipped")
     out = Path(args.out)

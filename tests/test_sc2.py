@@ -62,7 +62,14 @@ def test_compatibility_matches_the_reference_bit_for_bit():
     res = lr.sc2(src, tgt, corr, distance=0.1, k1=150, k2=150, seed_ratio=1.0)
     c = reference.sc2_compatibility(src.astype(np.float64), tgt.astype(np.float64), 0.1)
     want = reference.sc2(
-        src, tgt, corr, distance=0.1, compat_distance=0.1, nms_radius=0.1, k1=150, k2=150,
+        src,
+        tgt,
+        corr,
+        distance=0.1,
+        compat_distance=0.1,
+        nms_radius=0.1,
+        k1=150,
+        k2=150,
         seed_ratio=1.0,
     )
     # With k1 = k2 = K a seed's set is the seed and every correspondence compatible with it.

@@ -17,6 +17,7 @@ per pair), and once every pair is done ``pairs.csv``, ``summary.json``, ``summar
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 import time
@@ -318,7 +319,7 @@ def rotation_bins(rows: list[dict[str, Any]], n: str) -> list[dict[str, Any]]:
     """Registration recall (pairs with j - i > 1, all scenes pooled) by the ground-truth
     relative rotation angle of the pair: where rotation robustness fails."""
     out = []
-    for lo, hi in zip(ROTATION_BINS[:-1], ROTATION_BINS[1:], strict=True):
+    for lo, hi in itertools.pairwise(ROTATION_BINS):
         sel = [
             r["n"][n]["success"]
             for r in rows
@@ -368,11 +369,13 @@ def markdown(summary: dict[str, Any], cfg: EvalConfig) -> str:
             "",
             f"## RR by ground-truth rotation angle, {max(cfg.num_points)} points (pooled)",
             "",
-            "| rotation | " + " | ".join(f"{b['from_deg']:g}-{b['to_deg']:g}°" for b in bins) + " |",
+            "| rotation | "
+            + " | ".join(f"{b['from_deg']:g}-{b['to_deg']:g}°" for b in bins)
+            + " |",
             "|---" * (len(bins) + 1) + "|",
             "| pairs | " + " | ".join(str(b["pairs"]) for b in bins) + " |",
             "| RR % | "
-            + " | ".join("–" if math.isnan(b["rr"]) else f"{100 * b['rr']:.1f}" for b in bins)
+            + " | ".join("-" if math.isnan(b["rr"]) else f"{100 * b['rr']:.1f}" for b in bins)
             + " |",
         ]
     return "\n".join(lines) + "\n"

@@ -99,7 +99,7 @@ def sc2(
     seed_ratio: float = 0.2,
     k1: int = 30,
     k2: int = 20,
-    power_iterations: int = 20,
+    power_iterations: int = 10,
     refine_rounds: int = 3,
 ) -> Sc2Result:
     """Spatial-compatibility estimation (SC²-PCR style; docs/estimation.md) on (K, 2)

@@ -232,7 +232,7 @@ def sc2(
     seed_ratio: float = 0.2,
     k1: int = 30,
     k2: int = 20,
-    power_iterations: int = 20,
+    power_iterations: int = 10,
 ) -> dict[str, object]:
     """The seeds, consensus sets, their hypotheses and the winner (before the refit), dense
     and step by step."""
@@ -243,9 +243,7 @@ def sc2(
     c = sc2_compatibility(p, q, compat_distance)
     score = _power(c.astype(np.float64), power_iterations, 0.0)
     d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
-    local_max = [
-        not np.any((d2[i] < nms_radius**2) & (score > score[i])) for i in range(k)
-    ]
+    local_max = [not np.any((d2[i] < nms_radius**2) & (score > score[i])) for i in range(k)]
     seeds = sorted((i for i in range(k) if local_max[i]), key=lambda i: (-score[i], i))
     seeds = seeds[: max(1, int(np.ceil(seed_ratio * k)))]
     ci = c.astype(np.int64)
@@ -264,7 +262,9 @@ def sc2(
         dd = []
         for x in (ps, qs):
             d = x[:, None, :] - x[None, :, :]
-            dd.append(np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]))
+            dd.append(
+                np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+            )
         diff = (dd[0] - dd[1]).astype(np.float64)
         m = np.maximum(1.0 - diff * diff / compat_distance**2, 0.0)
         np.fill_diagonal(m, 0.0)
@@ -281,9 +281,7 @@ def sc2(
     return {"seeds": seeds, "consensus": sets, "hypotheses": hyps, "counts": counts, "best": best}
 
 
-def weighted_kabsch(
-    p: np.ndarray, q: np.ndarray, w: np.ndarray
-) -> npt.NDArray[np.float64] | None:
+def weighted_kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> npt.NDArray[np.float64] | None:
     """4x4 minimising ``sum w |R p + t - q|^2`` (proper rotation), None when degenerate."""
     if w.sum() <= 0:
         return None

@@ -385,9 +385,7 @@ class Trainer:
                 f"{len(self.dataset)} training pairs cannot fill a batch of {cfg.batch_size}"
             )
         self.val = (
-            ThreeDMatchBenchmark(
-                cfg.val, cfg.benchmark, cfg.benchmarks_dir, split=cfg.val_split
-            )
+            ThreeDMatchBenchmark(cfg.val, cfg.benchmark, cfg.benchmarks_dir, split=cfg.val_split)
             if cfg.val
             else None
         )

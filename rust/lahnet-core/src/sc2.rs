@@ -60,7 +60,7 @@ impl Default for Sc2Params {
             seed_ratio: 0.2,
             k1: 30,
             k2: 20,
-            power_iterations: 20,
+            power_iterations: 10,
             refine_rounds: 3,
         }
     }
@@ -262,7 +262,9 @@ fn top(s: usize, mut cand: Vec<(u32, usize)>, k: usize) -> Vec<usize> {
         cand.clear();
     }
     cand.sort_by(by);
-    std::iter::once(s).chain(cand.into_iter().map(|x| x.1)).collect()
+    std::iter::once(s)
+        .chain(cand.into_iter().map(|x| x.1))
+        .collect()
 }
 
 /// The two-stage consensus set of seed `s`.
@@ -275,10 +277,7 @@ pub(crate) fn consensus(c: &Compatibility, s: usize, k1: usize, k2: usize) -> Ve
     let second: Vec<(u32, usize)> = set1[1..]
         .iter()
         .map(|&m| {
-            let n = set1[1..]
-                .iter()
-                .filter(|&&x| x != m && c.get(m, x))
-                .count();
+            let n = set1[1..].iter().filter(|&&x| x != m && c.get(m, x)).count();
             (n as u32, m)
         })
         .collect();
@@ -356,6 +355,9 @@ fn check(k: usize, prm: &Sc2Params) -> Result<()> {
     Ok(())
 }
 
+/// A consensus set's fit and its inlier count (None when the set fixes no rotation).
+type Hypothesis = Option<(usize, crate::se3::Rigid)>;
+
 /// Estimates the source-to-target transform from correspondences `(source, target)`.
 pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> Result<Sc2Output> {
     check_correspondences(src, tgt, corr, "sc2")?;
@@ -367,7 +369,7 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
     let max_seeds = ((prm.seed_ratio * k as f64).ceil() as usize).max(1);
     let seeds = pick_seeds(&pairs, &score, prm.nms_radius, max_seeds);
     let d2 = (prm.distance * prm.distance) as f32;
-    let hyps: Vec<(Vec<u32>, Option<(usize, crate::se3::Rigid)>)> = seeds
+    let hyps: Vec<(Vec<u32>, Hypothesis)> = seeds
         .par_iter()
         .map(|&s| {
             let set = consensus(&c, s as usize, prm.k1, prm.k2);
@@ -540,8 +542,18 @@ mod timing {
     fn stage_times() {
         let mut rng = crate::rng::SplitMix64::new(1);
         let k = 5000;
-        let src: Vec<Point> = (0..k).map(|_| [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32)).collect();
-        let tgt: Vec<Point> = (0..k).map(|i| if i % 20 == 0 { src[i] } else { [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32) }).collect();
+        let src: Vec<Point> = (0..k)
+            .map(|_| [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32))
+            .collect();
+        let tgt: Vec<Point> = (0..k)
+            .map(|i| {
+                if i % 20 == 0 {
+                    src[i]
+                } else {
+                    [0, 1, 2].map(|_| (rng.uniform() * 2.0) as f32)
+                }
+            })
+            .collect();
         let corr: Vec<[u32; 2]> = (0..k as u32).map(|i| [i, i]).collect();
         let pairs = Pairs::new(&src, &tgt, &corr);
         let t = std::time::Instant::now();
@@ -556,7 +568,10 @@ mod timing {
         let seeds = pick_seeds(&pairs, &score, 0.1, 1000);
         eprintln!("seeds {:?} {}", t.elapsed(), seeds.len());
         let t = std::time::Instant::now();
-        let sets: Vec<_> = seeds.par_iter().map(|&s| consensus(&c, s as usize, 30, 20)).collect();
+        let sets: Vec<_> = seeds
+            .par_iter()
+            .map(|&s| consensus(&c, s as usize, 30, 20))
+            .collect();
         eprintln!("consensus {:?} {}", t.elapsed(), sets.len());
         let t = std::time::Instant::now();
         sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();
