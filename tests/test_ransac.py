@@ -1,4 +1,4 @@
-"""RANSAC on real 3DMatch pairs with ground-truth correspondences drowned in outliers."""
+"""RANSAC (and sc2) on real 3DMatch pairs with ground-truth correspondences drowned in outliers."""
 
 from __future__ import annotations
 
@@ -8,14 +8,21 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.metrics import rre, rte
 
+CASES = [("ransac", share) for share in (0.90, 0.95, 0.97)]
+CASES += [("sc2", share) for share in (0.90, 0.95, 0.99)]
 
-@pytest.mark.parametrize("outlier_share", [0.90, 0.95, 0.97])
+
+@pytest.mark.parametrize(("estimator", "outlier_share"), CASES)
 @pytest.mark.parametrize("pair", [0, 1, 2])
-def test_recovers_real_pairs_through_outliers(contaminated, pair, outlier_share):
+def test_recovers_real_pairs_through_outliers(contaminated, pair, estimator, outlier_share):
+    """Both estimators (sc2 up to 99 % outliers, tests/test_sc2.py has the rest of it)."""
     for seed in (0, 1):
         src, tgt, corr, gt = contaminated(pair, outlier_share, seed)
-        # 3 % inliers need ~255k draws for 99.9 % confidence: raise the cap accordingly.
-        res = lr.ransac(src, tgt, corr, distance=0.05, max_iterations=1_000_000, seed=seed)
+        if estimator == "sc2":
+            res = lr.sc2(src, tgt, corr, distance=0.05)
+        else:
+            # 3 % inliers need ~255k draws for 99.9 % confidence: raise the cap accordingly.
+            res = lr.ransac(src, tgt, corr, distance=0.05, max_iterations=1_000_000, seed=seed)
         assert res.success
         assert rre(res.transform, gt) < 1.0 and rte(res.transform, gt) < 0.03, (
             pair,

@@ -1,5 +1,5 @@
-"""The spatial-compatibility estimator (sc2) against its numpy reference, on real pairs
-drowned in outliers, and on bad input."""
+"""The spatial-compatibility estimator (sc2) against its numpy reference and on bad input
+(real pairs drowned in outliers: tests/test_ransac.py, beside RANSAC)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 
 import lahnet_rs as lr
 from lahnet_rs import reference
-from lahnet_rs.metrics import rre, rte
+from lahnet_rs.metrics import rre
 
 
 def _scene(rng: np.random.Generator, k: int, outliers: float):
@@ -76,24 +76,6 @@ def test_compatibility_matches_the_reference_bit_for_bit():
     for s, got in zip(res.seeds, res.consensus, strict=True):
         assert sorted(got) == sorted([int(s), *np.flatnonzero(c[s]).tolist()])
     assert res.consensus == want["consensus"]
-
-
-@pytest.mark.parametrize("outlier_share", [0.90, 0.95, 0.99])
-@pytest.mark.parametrize("pair", [0, 1, 2])
-def test_recovers_real_pairs_through_outliers(contaminated, pair, outlier_share):
-    for seed in (0, 1):
-        src, tgt, corr, gt = contaminated(pair, outlier_share, seed)
-        res = lr.sc2(src, tgt, corr, distance=0.05)
-        assert res.success
-        assert rre(res.transform, gt) < 1.0 and rte(res.transform, gt) < 0.03, (
-            pair,
-            outlier_share,
-            seed,
-            rre(res.transform, gt),
-            rte(res.transform, gt),
-        )
-        truth = lr.metrics.inlier_ratio(src, tgt, corr, gt, tau1=0.05)
-        assert res.fitness == pytest.approx(truth, abs=0.01)
 
 
 def test_same_result_on_any_thread_count(contaminated):

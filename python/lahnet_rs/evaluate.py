@@ -31,7 +31,7 @@ import numpy as np
 from ._progress import progress_bar
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
-from .ransac import ransac, sc2
+from .ransac import estimator, ransac
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 
@@ -76,8 +76,7 @@ class EvalConfig:
                 self.benchmarks_dir = self.benchmarks_dir or str(gt)
         if not self.data_root:
             raise ValueError("data_root is required (or a dev split, which defaults it)")
-        if self.estimator not in ("ransac", "sc2"):
-            raise ValueError(f"estimator must be ransac or sc2, got {self.estimator!r}")
+        estimator(self.estimator)  # known name
         if self.method not in ("lahnet", "fpfh"):
             raise ValueError(f"method must be lahnet or fpfh, got {self.method!r}")
         i, n = self.shard
@@ -235,18 +234,10 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
                     res["residuals"] = d.astype(np.float32).tolist()
         est = np.eye(4)
         if len(mutual_corr) >= 3:
+            fn = estimator(cfg.estimator)
+            kw = {"max_iterations": cfg.ransac_iterations, "seed": cfg.seed + pair.key}
             d = float(cfg.ransac_distance)
-            if cfg.estimator == "sc2":
-                r = sc2(sp, tp, mutual_corr, distance=d)
-            else:
-                r = ransac(
-                    sp,
-                    tp,
-                    mutual_corr,
-                    distance=d,
-                    max_iterations=cfg.ransac_iterations,
-                    seed=cfg.seed + pair.key,
-                )
+            r = fn(sp, tp, mutual_corr, distance=d, **(kw if fn is ransac else {}))
             est = r.transform
         res["transform"] = est.tolist()
         res["rre"] = rre(est, pair.transform)

@@ -19,7 +19,8 @@ from . import _native
 from ._validate import as_points, integer, positive_float
 from .correspond import as_transform, mutual_matches
 from .io import read_points
-from .ransac import RansacResult, ransac, sc2
+from .ransac import RansacResult, ransac
+from .ransac import estimator as get_estimator
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -123,21 +124,12 @@ def estimate(
     s, t = as_points(source_points, "source_points"), as_points(target_points, "target_points")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    if estimator == "sc2":
-        res: RansacResult = sc2(s, t, correspondences, distance=distance, **estimator_options)
-    elif estimator == "ransac":
-        res = ransac(
-            s,
-            t,
-            correspondences,
-            distance=distance,
-            max_iterations=max_iterations,
-            confidence=confidence,
-            seed=seed,
-            **estimator_options,
+    fn = get_estimator(estimator)
+    if fn is ransac:
+        estimator_options = dict(
+            max_iterations=max_iterations, confidence=confidence, seed=seed, **estimator_options
         )
-    else:
-        raise ValueError(f"estimator must be 'ransac' or 'sc2', got {estimator!r}")
+    res = fn(s, t, correspondences, distance=distance, **estimator_options)
     timings[estimator] = time.perf_counter() - t0
     refined = None
     transform = res.transform

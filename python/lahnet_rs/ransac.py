@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -132,3 +133,12 @@ def sc2(
         integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
     )
     return Sc2Result(*out, seeds=seeds, consensus=[list(x) for x in sets], best=best)
+
+
+def estimator(name: str) -> Callable[..., RansacResult]:
+    """The estimator called ``name``: :func:`ransac` or :func:`sc2`."""
+    if name == "ransac":
+        return ransac
+    if name == "sc2":
+        return sc2
+    raise ValueError(f"estimator must be 'ransac' or 'sc2', got {name!r}")

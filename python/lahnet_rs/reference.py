@@ -206,16 +206,17 @@ def _power(m: npt.NDArray[np.float64], iterations: int, zero: float) -> npt.NDAr
     return v
 
 
+def _edge_lengths(x: np.ndarray) -> npt.NDArray[np.float32]:
+    """(K, K) pairwise lengths in single precision, ``(dx*dx + dy*dy) + dz*dz`` as in Rust."""
+    x = x.astype(np.float32)
+    d = x[:, None, :] - x[None, :, :]
+    return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
+
+
 def sc2_compatibility(p: np.ndarray, q: np.ndarray, compat_distance: float) -> np.ndarray:
     """(K, K) bool: ``| |p_i - p_j| - |q_i - q_j| | < compat_distance``, False on the diagonal
     (single precision, the order of operations of the Rust core)."""
-    p32, q32 = p.astype(np.float32), q.astype(np.float32)
-
-    def lengths(x: np.ndarray) -> np.ndarray:
-        d = x[:, None, :] - x[None, :, :]
-        return np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
-
-    ds, dt = lengths(p32), lengths(q32)
+    ds, dt = _edge_lengths(p), _edge_lengths(q)
     c = np.abs(ds - dt) < np.float32(compat_distance)
     np.fill_diagonal(c, False)
     return c
@@ -258,14 +259,7 @@ def sc2(
         order = sorted(range(len(inner)), key=lambda a: (-local[a], inner[a]))
         set2 = [s] + [inner[a] for a in order[: k2 - 1]]
         sets.append(set2)
-        ps, qs = p[set2].astype(np.float32), q[set2].astype(np.float32)
-        dd = []
-        for x in (ps, qs):
-            d = x[:, None, :] - x[None, :, :]
-            dd.append(
-                np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2])
-            )
-        diff = (dd[0] - dd[1]).astype(np.float64)
+        diff = (_edge_lengths(p[set2]) - _edge_lengths(q[set2])).astype(np.float64)
         m = np.maximum(1.0 - diff * diff / compat_distance**2, 0.0)
         np.fill_diagonal(m, 0.0)
         w = _power(m, power_iterations, 1.0)

@@ -317,12 +317,20 @@ pub(crate) fn finish(
     }
 }
 
+/// Test data shared by the estimators' tests: `n` uniform source points in a 3 m cube, their
+/// images under a fixed rigid motion, a share `outliers` of them replaced by random points.
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Rotation3;
+pub(crate) mod test_scene {
+    use crate::points::Point;
+    use crate::rng::SplitMix64;
+    use crate::se3::Rigid;
+    use nalgebra::{Rotation3, Vector3};
 
-    fn scene(n: usize, outliers: f64, seed: u64) -> (Vec<Point>, Vec<Point>, Vec<[u32; 2]>, Rigid) {
+    pub(crate) fn scene(
+        n: usize,
+        outliers: f64,
+        seed: u64,
+    ) -> (Vec<Point>, Vec<Point>, Vec<[u32; 2]>, Rigid) {
         let mut rng = SplitMix64::new(seed);
         let r = Rotation3::from_euler_angles(0.4, -0.2, 1.3).into_inner();
         let truth = Rigid {
@@ -347,6 +355,12 @@ mod tests {
         let corr = (0..n as u32).map(|i| [i, i]).collect();
         (src, tgt, corr, truth)
     }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_scene::scene;
+    use super::*;
 
     #[test]
     fn recovers_the_transform_and_is_thread_independent() {

@@ -79,7 +79,7 @@ pub struct Sc2Output {
 }
 
 /// The first-order compatibility bit matrix, one row of `words` u64 per correspondence.
-pub struct Compatibility {
+pub(crate) struct Compatibility {
     k: usize,
     words: usize,
     bits: Vec<u64>,
@@ -90,7 +90,7 @@ impl Compatibility {
         &self.bits[i * self.words..(i + 1) * self.words]
     }
 
-    pub fn get(&self, i: usize, j: usize) -> bool {
+    fn get(&self, i: usize, j: usize) -> bool {
         self.bits[i * self.words + j / 64] >> (j % 64) & 1 == 1
     }
 
@@ -110,14 +110,6 @@ impl Compatibility {
     #[inline]
     fn common(&self, i: usize, j: usize) -> u32 {
         popcount_and(self.row(i), self.row(j))
-    }
-
-    pub fn len(&self) -> usize {
-        self.k
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.k == 0
     }
 }
 
@@ -407,34 +399,8 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::SplitMix64;
+    use crate::ransac::test_scene::scene;
     use crate::se3::Rigid;
-    use nalgebra::Rotation3;
-
-    fn scene(n: usize, outliers: f64, seed: u64) -> (Vec<Point>, Vec<Point>, Vec<[u32; 2]>, Rigid) {
-        let mut rng = SplitMix64::new(seed);
-        let truth = Rigid {
-            r: Rotation3::from_euler_angles(0.4, -0.2, 1.3).into_inner(),
-            t: Vector3::new(0.3, -0.5, 1.2),
-        };
-        let src: Vec<Point> = (0..n)
-            .map(|_| [0, 1, 2].map(|_| (rng.uniform() * 3.0) as f32))
-            .collect();
-        let mut tgt: Vec<Point> = src
-            .iter()
-            .map(|p| {
-                let y = truth.apply(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-                [y[0] as f32, y[1] as f32, y[2] as f32]
-            })
-            .collect();
-        for q in tgt.iter_mut() {
-            if rng.uniform() < outliers {
-                *q = [0, 1, 2].map(|_| (rng.uniform() * 3.0) as f32);
-            }
-        }
-        let corr = (0..n as u32).map(|i| [i, i]).collect();
-        (src, tgt, corr, truth)
-    }
 
     #[test]
     fn recovers_the_transform_at_95_percent_outliers_on_any_thread_count() {

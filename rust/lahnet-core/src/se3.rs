@@ -48,27 +48,7 @@ pub fn kabsch(p: &[Vector3<f64>], q: &[Vector3<f64>]) -> Option<Rigid> {
     for (a, b) in p.iter().zip(q) {
         h += (a - cp) * (b - cq).transpose();
     }
-    let svd = h.try_svd(true, true, 1e-12, 200)?;
-    let (u, v_t) = (svd.u?, svd.v_t?);
-    let s = svd.singular_values;
-    let (mut smin, mut imin, smax) = (f64::INFINITY, 0, s.max());
-    for i in 0..3 {
-        if s[i] < smin {
-            smin = s[i];
-            imin = i;
-        }
-    }
-    // Rank below 2 (collinear or coincident points): the rotation is not determined.
-    let middle = s.sum() - smin - smax;
-    if smax <= 0.0 || smax.is_nan() || middle <= 1e-9 * smax {
-        return None;
-    }
-    let mut v = v_t.transpose();
-    if (v * u.transpose()).determinant() < 0.0 {
-        // A reflection: flip the axis of the smallest singular value.
-        v.column_mut(imin).neg_mut();
-    }
-    let r = v * u.transpose();
+    let r = rotation_from_covariance(&h)?;
     Some(Rigid { r, t: cq - r * cp })
 }
 
@@ -98,7 +78,8 @@ pub fn kabsch_weighted(p: &[Vector3<f64>], q: &[Vector3<f64>], w: &[f64]) -> Opt
 }
 
 /// The proper rotation `R` maximising `tr(R H)` for a cross-covariance `H`, or `None` when
-/// `H` has rank below 2.
+/// `H` has rank below 2 (collinear or coincident points: the rotation is not determined);
+/// a reflection is fixed by flipping the axis of the smallest singular value.
 fn rotation_from_covariance(h: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     let svd = h.try_svd(true, true, 1e-12, 200)?;
     let (u, v_t) = (svd.u?, svd.v_t?);

@@ -154,6 +154,10 @@ pub fn ransac<'py>(
         refine_rounds,
     };
     let res = run(py, move || core_ransac::ransac(&s, &t, &corr, &prm))?;
+    ransac_out(py, res)
+}
+
+fn ransac_out(py: Python<'_>, res: core_ransac::RansacResult) -> PyResult<RansacOut<'_>> {
     let m: Vec<f64> = res.transform.iter().flatten().copied().collect();
     Ok((
         mat(py, m, 4)?,
@@ -203,17 +207,8 @@ pub fn sc2<'py>(
         refine_rounds,
     };
     let out = run(py, move || core_sc2::sc2(&s, &t, &corr, &prm))?;
-    let res = out.result;
-    let m: Vec<f64> = res.transform.iter().flatten().copied().collect();
     Ok((
-        (
-            mat(py, m, 4)?,
-            vec1(py, res.inliers),
-            res.inlier_rmse,
-            res.fitness,
-            res.iterations,
-            res.success,
-        ),
+        ransac_out(py, out.result)?,
         vec1(py, out.seeds.into_iter().map(i64::from).collect()),
         out.consensus,
         out.best,
