@@ -64,7 +64,19 @@ def weights(path: Path) -> dict[str, torch.Tensor]:
     return load_file(str(path))
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Torch's multi-threaded CPU kernels reduced in a load-dependent order here: with 2
+    threads and the other core busy, two identical runs differed in the last bits (seen on
+    SGD and Adam alike); with one thread they never did. Bit-for-bit claims hold per thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.mark.parametrize("opt", ["sgd", "adam"])
+@pytest.mark.usefixtures("one_torch_thread")
 def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch, opt: str) -> None:
     cfg = dict(val=str(data), val_pairs=2, checkpoint_every=1, optimizer=opt)
     if opt == "adam":  # moments and step count travel in the checkpoint too
