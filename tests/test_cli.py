@@ -37,3 +37,22 @@ def test_version_and_entry_point():
     assert out.stdout.strip() == f"lahnet {lr.__version__}"
     with pytest.raises(SystemExit):
         main(["--help"])
+
+
+def test_core_and_help_do_not_import_torch():
+    """The geometry / estimation API and ``lahnet --help`` work without loading torch."""
+    code = (
+        "import sys, numpy as np, lahnet_rs as lr\n"
+        "p = np.random.default_rng(0).uniform(size=(300, 3)).astype(np.float32)\n"
+        "lr.partition(p, 16); lr.knn(p, p, 2); lr.voxel_downsample(p, 0.1)\n"
+        "c = np.stack([np.arange(300)] * 2, 1); lr.ransac(p, p, c, max_iterations=100)\n"
+        "from lahnet_rs import cli\n"
+        "try:\n"
+        "    cli.main(['--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "assert 'torch' not in sys.modules, 'torch was imported'\n"
+        "assert lr.LAHNetConfig().out_channels == 32 and 'torch' in sys.modules\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr

@@ -98,13 +98,35 @@ def test_pcd_ascii_binary_and_compressed(tmp_path, rng):
         lr.read_points(tmp_path / "nohead.pcd")
 
 
-def test_lzf_back_references():
-    from lahnet_rs.io import _lzf_decompress
+def test_lzf_back_references_and_lying_sizes():
+    from lahnet_rs._native import lzf_decompress
 
     # "abc" literal, then a 6-byte reference 3 back (overlapping its own output).
-    assert _lzf_decompress(bytes([2]) + b"abc" + bytes([4 << 5, 2]), 9) == b"abcabcabc"
+    assert lzf_decompress(bytes([2]) + b"abc" + bytes([4 << 5, 2]), 9) == b"abcabcabc"
     with pytest.raises(ValueError, match="before the start"):
-        _lzf_decompress(bytes([4 << 5, 9]), 6)
+        lzf_decompress(bytes([4 << 5, 9]), 6)
+    with pytest.raises(ValueError, match="cannot expand"):
+        lzf_decompress(bytes([2]) + b"abc", 1 << 30)
+    with pytest.raises(ValueError, match="beyond"):
+        lzf_decompress(bytes([2]) + b"abc" + bytes([4 << 5, 2]), 5)
+
+
+def test_pcd_compressed_size_lie_fails_fast(tmp_path):
+    """A header that claims far more points than the compressed block holds is refused from
+    the header alone (it used to be decompressed in full first: seconds per MB)."""
+    head = (
+        b"VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 10\n"
+        b"HEIGHT 1\nPOINTS 10\nDATA binary_compressed\n"
+    )
+    block = bytes([31]) + bytes(32)
+    lie = np.array([len(block), 10**9], dtype="<u4").tobytes()
+    (tmp_path / "lie.pcd").write_bytes(head + lie + block * 30000)
+    with pytest.raises(ValueError, match=r"lie\.pcd: PCD compressed data holds"):
+        lr.read_points(tmp_path / "lie.pcd")
+    short = np.array([len(block) * 5, 120], dtype="<u4").tobytes()
+    (tmp_path / "short.pcd").write_bytes(head + short + block)
+    with pytest.raises(ValueError, match="truncated"):
+        lr.read_points(tmp_path / "short.pcd")
 
 
 def test_pth_tensors_arrays_dicts_and_refusal(tmp_path, rng):

@@ -32,6 +32,19 @@ def test_estimate_recovers_real_pairs_from_contaminated_correspondences(real_pai
             assert (reg.icp is not None) == refine and "ransac" in reg.timings
 
 
+def test_verdict_flags_estimates_from_random_correspondences(real_pairs) -> None:
+    p = real_pairs[0]
+    s, t = lr.voxel_downsample(p.source, 0.025), lr.voxel_downsample(p.target, 0.025)
+    gt = lr.radius_pairs(s, t, 0.025, p.transform)
+    rng = np.random.default_rng(0)
+    good = lr.estimate(s, t, gt[rng.choice(len(gt), 300, replace=False)])
+    assert good.reliable and good.reasons == [] and good.to_json()["reliable"] is True
+    noise = np.stack([rng.integers(0, len(s), 2000), rng.integers(0, len(t), 2000)], 1)
+    bad = lr.estimate(s, t, noise, max_iterations=2000)
+    assert not bad.reliable and any("inlier" in r for r in bad.reasons)
+    assert bad.to_json()["reasons"] == bad.reasons
+
+
 def test_icp_refines_a_perturbed_pose(real_pairs) -> None:
     p = real_pairs[0]
     s, t = lr.voxel_downsample(p.source, 0.02), lr.voxel_downsample(p.target, 0.02)
@@ -108,6 +121,9 @@ def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:
     out = json.loads(capsys.readouterr().out)
     assert np.asarray(out["transform"]).shape == (4, 4)
     np.testing.assert_allclose(np.loadtxt(tmp_path / "t.txt"), out["transform"], atol=1e-9)
-    assert main(args) == 0
+    assert main([*args, "--save-transformed", str(tmp_path / "moved.ply")]) == 0
     assert "transform (source -> target)" in capsys.readouterr().out
+    moved = lr.read_points(tmp_path / "moved.ply")
+    t = np.asarray(out["transform"])
+    np.testing.assert_allclose(moved, room @ t[:3, :3].T + t[:3, 3], atol=1e-4)
     assert main(["register", str(tmp_path / "a.ply"), str(tmp_path / "missing.ply")]) == 2

@@ -1,10 +1,15 @@
 """lahnet_rs: point-cloud registration with learned LAHNet descriptors.
 
 The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released; the
-public API is this package.
+public API is this package. Importing it does not import torch: the network and the
+datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, ``model``,
+``data``) load it on first use, so the geometry and estimation API works without it.
 """
 
-from . import data, gtlog, metrics, model
+import importlib
+from typing import Any
+
+from . import gtlog, metrics
 from ._native import LahnetError, __version__
 from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
 from .geometry import (
@@ -18,7 +23,6 @@ from .geometry import (
 )
 from .gtlog import read_gt_info, read_gt_log
 from .io import read_points
-from .model import LAHNet, LAHNetConfig, extract_features, geometry_plan, load_model
 from .pipeline import IcpResult, Registration, estimate, icp, register
 from .ransac import RansacResult, Sc2Result, ransac, sc2
 from .threads import get_num_threads, num_threads, set_num_threads
@@ -65,3 +69,25 @@ __all__ = [
     "voxelize",
     "window_rms_radius",
 ]
+
+# Names whose modules import torch: resolved on first access (PEP 562).
+_LAZY = {
+    "LAHNet": "model",
+    "LAHNetConfig": "model",
+    "extract_features": "model",
+    "geometry_plan": "model",
+    "load_model": "model",
+}
+_LAZY_MODULES = ("model", "data")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY_MODULES:
+        return importlib.import_module(f".{name}", __name__)
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module 'lahnet_rs' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY) | set(_LAZY_MODULES))

@@ -23,6 +23,13 @@ def as_points(points: Any, name: str = "points") -> npt.NDArray[np.float32]:
         return np.ascontiguousarray(arr, dtype=np.float32)
 
 
+def number(value: Any, name: str) -> float:
+    """A real number (not a bool, not a string) as float; range checks are the caller's."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {type(value).__name__}")
+    return float(value)
+
+
 def positive_float(value: Any, name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a number, got {type(value).__name__}")
@@ -32,13 +39,15 @@ def positive_float(value: Any, name: str) -> float:
     return value
 
 
-def integer(value: Any, name: str, *, minimum: int, maximum: int | None = None) -> int:
+MAX_INT = 2**63 - 1  # what the core's 64-bit counters take
+
+
+def integer(value: Any, name: str, *, minimum: int, maximum: int = MAX_INT) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise TypeError(f"{name} must be an int, got {type(value).__name__}")
     value = int(value)
-    if value < minimum or (maximum is not None and value > maximum):
-        bound = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-        raise ValueError(f"{name} must be {bound}, got {value}")
+    if not minimum <= value <= maximum:
+        raise ValueError(f"{name} must be in [{minimum}, {maximum}], got {value}")
     return value
 
 
@@ -49,3 +58,29 @@ def known_keys(cls: Any, d: dict[str, Any], what: str) -> None:
     unknown = set(d) - {f.name for f in fields(cls)}
     if unknown:
         raise ValueError(f"unknown {what} keys: {sorted(unknown)}")
+
+
+def as_device(device: Any) -> Any:
+    """A usable ``torch.device`` (CPU for None); unknown names and absent accelerators are a
+    ValueError here rather than a torch RuntimeError deep inside the first forward pass."""
+    import torch
+
+    if device is None:
+        return torch.device("cpu")
+    if not isinstance(device, (str, torch.device)):
+        raise TypeError(f"device must be a str or torch.device, got {type(device).__name__}")
+    try:
+        d = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise ValueError(f"unknown device {device!r} (use cpu, cuda or cuda:N)") from None
+    if d.type == "cpu":
+        return d
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: CUDA is not available on this machine")
+        if d.index is not None and d.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r}: only {torch.cuda.device_count()} CUDA devices")
+        return d
+    if d.type == "mps" and torch.backends.mps.is_available():
+        return d
+    raise ValueError(f"device {device!r} is not available (use cpu or cuda)")

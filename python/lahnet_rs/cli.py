@@ -142,6 +142,10 @@ def register_command(args: argparse.Namespace) -> int:
 
     from .pipeline import register
 
+    if args.plot:
+        from .plots import _pyplot
+
+        _pyplot()  # a missing matplotlib fails here, before the registration runs
     reg = register(
         args.source,
         args.target,
@@ -155,6 +159,15 @@ def register_command(args: argparse.Namespace) -> int:
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
+    if args.save_transformed:
+        from .io import read_points, write_points
+
+        src = read_points(args.source)
+        t = reg.transform
+        write_points(args.save_transformed, (src @ t[:3, :3].T + t[:3, 3]).astype(np.float32))
+    verdict = (
+        "reliable" if reg.reliable else "UNRELIABLE: " + "; ".join(reg.reasons)
+    ) + f" - {reg.num_inliers} inliers of {len(reg.correspondences)}, fitness {reg.fitness:.3f}"
     if args.plot:
         from .plots import registration_overlay
 
@@ -164,6 +177,12 @@ def register_command(args: argparse.Namespace) -> int:
             reg.transform,
             args.plot,
             title=f"{args.source} -> {args.target}",
+            verdict=verdict,
+        )
+    if not reg.reliable:
+        print(
+            f"lahnet: warning: the registration may be wrong: {'; '.join(reg.reasons)}",
+            file=sys.stderr,
         )
     if args.json:
         print(json.dumps(reg.to_json()))
@@ -198,6 +217,16 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
     from .evaluate import EvalConfig, evaluate, threshold_curves
 
+    # Optional dependencies are checked before minutes of work, not after.
+    if args.plots:
+        from .plots import _pyplot
+
+        _pyplot()
+    if args.method == "fpfh":
+        import importlib.util
+
+        if importlib.util.find_spec("open3d") is None:
+            raise ValueError("--method fpfh needs open3d: pip install open3d")
     cfg = EvalConfig(
         benchmark=args.benchmark,
         data_root=args.data_root or "",
@@ -239,15 +268,17 @@ def evaluate_command(args: argparse.Namespace) -> int:
 
 def train_command(args: argparse.Namespace) -> int:
     """Train a model; see lahnet_rs.train."""
-    from .train import config_from_args, train
+    from .train import train
+    from .train_config import config_from_args
 
-    path = train(config_from_args(args), resume=args.resume)
+    path = train(config_from_args(args), resume=args.resume, overwrite=args.overwrite)
     print(f"exported {path}")
     return 0
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="lahnet", description=__doc__)
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    parser = argparse.ArgumentParser(prog="lahnet", description=__doc__, formatter_class=fmt)
     parser.add_argument("--version", action="version", version=f"lahnet {__version__}")
     parser.add_argument(
         "--threads",
@@ -256,7 +287,9 @@ def _parser() -> argparse.ArgumentParser:
         help="threads of the Rust core (0 = RAYON_NUM_THREADS or all CPUs)",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="register a generated pair with the bundled weights")
+    p = sub.add_parser(
+        "demo", formatter_class=fmt, help="register a generated pair with the bundled weights"
+    )
     p.add_argument("--seed", type=int, default=2, help="seed of the generated scene")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument("--voxel-size", type=float, help="voxel size (m); default: the model's")
@@ -264,7 +297,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--points", type=int, default=200_000, help="points in the room (--windows)")
     p.add_argument("--window-size", type=int, default=128, help="points per window (--windows)")
     p.set_defaults(func=demo)
-    p = sub.add_parser("synth", help="generate a synthetic benchmark (3DMatch or KITTI layout)")
+    p = sub.add_parser(
+        "synth",
+        formatter_class=fmt,
+        help="generate a synthetic benchmark (3DMatch or KITTI layout)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--pairs", type=int, default=20, help="fragment pairs to write (indoor)")
     p.add_argument("--mode", choices=("indoor", "outdoor"), default="indoor")
@@ -280,7 +317,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scans", type=int, default=60, help="LiDAR scans, outdoor")
     p.add_argument("--sequence", default="00", help="KITTI sequence name, outdoor")
     p.set_defaults(func=synth)
-    p = sub.add_parser("register", help="register SRC onto TGT; prints the 4x4 transform")
+    p = sub.add_parser(
+        "register", formatter_class=fmt, help="register SRC onto TGT; prints the 4x4 transform"
+    )
     p.add_argument("source", help="source cloud (.ply, .pcd, .npy, .npz, .pth, .bin)")
     p.add_argument("target", help="target cloud")
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save / lahnet train")
@@ -297,9 +336,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="write the transform as a 4x4 text file")
     p.add_argument("--plot", help="write a before/after PNG")
+    p.add_argument("--save-transformed", help="write the source cloud moved onto the target")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=register_command)
-    p = sub.add_parser("evaluate", help="run the 3DMatch/3DLoMatch/KITTI protocol")
+    p = sub.add_parser(
+        "evaluate", formatter_class=fmt, help="run the 3DMatch/3DLoMatch/KITTI protocol"
+    )
     p.add_argument("--benchmark", choices=("3DMatch", "3DLoMatch", "KITTI"), default="3DMatch")
     p.add_argument(
         "--data-root",
@@ -337,9 +379,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", action="store_true", help="also write the threshold/recall PNGs")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=evaluate_command)
-    from .train import add_arguments
+    from .train_config import add_arguments
 
-    p = sub.add_parser("train", help="train LAHNet (FCGF's recipe); see configs/*.yaml")
+    p = sub.add_parser(
+        "train", formatter_class=fmt, help="train LAHNet (FCGF's recipe); see configs/*.yaml"
+    )
     add_arguments(p)
     p.set_defaults(func=train_command)
     return parser

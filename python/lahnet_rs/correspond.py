@@ -21,14 +21,41 @@ def _features(x: Any, name: str) -> npt.NDArray[np.float32]:
         return np.ascontiguousarray(arr, dtype=np.float32)
 
 
+ROTATION_TOLERANCE = 1e-3  # as the core's se3::ROTATION_TOLERANCE
+
+
 def as_transform(t: Any, name: str = "transform") -> npt.NDArray[np.float64]:
-    """A (4, 4) float64 rigid transform, checked for shape and finiteness."""
-    arr = np.asarray(t, dtype=np.float64)
+    """A (4, 4) float64 rigid transform: shape, finiteness, last row and rigidity checked."""
+    arr = _numeric(t, name)
     if arr.shape != (4, 4):
         raise ValueError(f"{name} must have shape (4, 4), got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite")
+    if not np.array_equal(arr[3], [0.0, 0.0, 0.0, 1.0]):
+        raise ValueError(f"{name} must have last row [0, 0, 0, 1], got {arr[3].tolist()}")
+    check_rotation(arr[:3, :3], name)
     return np.ascontiguousarray(arr)
+
+
+def check_rotation(r: npt.NDArray[np.float64], name: str) -> None:
+    """Raises unless ``r`` is a rotation: a scale, shear or reflection would make every
+    metric and estimate that assumes a rigid motion silently wrong."""
+    err = float(np.abs(r.T @ r - np.eye(3)).max())
+    if not err <= ROTATION_TOLERANCE:
+        raise ValueError(
+            f"{name} must be rigid: its rotation part is not orthonormal (|R^T R - I| = {err:.2e})"
+        )
+    if np.linalg.det(r) <= 0:
+        raise ValueError(f"{name} must be rigid: its rotation part is a reflection (det < 0)")
+
+
+def _numeric(t: Any, name: str) -> npt.NDArray[np.float64]:
+    arr = np.asarray(t)
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)
+    ):
+        raise TypeError(f"{name} must be a real numeric array, got dtype {arr.dtype}")
+    return arr.astype(np.float64)
 
 
 def mutual_matches(feat_src: Any, feat_tgt: Any, *, mutual: bool = True) -> npt.NDArray[np.int64]:
@@ -50,7 +77,7 @@ def knn(
     """Distances (Q, k) and indices (Q, k) of the k nearest ``points`` of every query,
     sorted by (distance, index)."""
     pts, qs = as_points(points), as_points(queries, "queries")
-    k = integer(k, "k", minimum=1)
+    k = integer(k, "k", minimum=1, maximum=1 << 32)
     return _native.knn(pts, qs, k)
 
 

@@ -233,12 +233,15 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
                 if n == max(cfg.num_points):
                     res["residuals"] = d.astype(np.float32).tolist()
         est = np.eye(4)
+        res["est_inliers"], res["est_fitness"] = 0, 0.0
         if len(mutual_corr) >= 3:
             fn = estimator(cfg.estimator)
             kw = {"max_iterations": cfg.ransac_iterations, "seed": cfg.seed + pair.key}
             d = float(cfg.ransac_distance)
             r = fn(sp, tp, mutual_corr, distance=d, **(kw if fn is ransac else {}))
             est = r.transform
+            # What a user sees of the estimate, to calibrate Registration.reliable on.
+            res["est_inliers"], res["est_fitness"] = int(r.inliers.sum()), float(r.fitness)
         res["transform"] = est.tolist()
         res["rre"] = rre(est, pair.transform)
         res["rte"] = rte(est, pair.transform)
@@ -419,11 +422,30 @@ def write_outputs(cfg: EvalConfig, rows: list[dict[str, Any]]) -> dict[str, Any]
 _NEUTRAL = ("out", "shard", "device", "max_pairs", "extra")
 
 
+def weights_digest(weights: str) -> str | None:
+    """SHA-256 (first 16 hex digits) of a model's weights and config files: the same path
+    retrained is another model, whose numbers must not be mixed with the old ones."""
+    import hashlib
+
+    from .model.lahnet import _base
+    from .pipeline import WEIGHTS
+
+    base = WEIGHTS / "default" if weights == "default" else _base(weights)
+    h = hashlib.sha256()
+    for suffix in (".json", ".safetensors"):
+        path = base.with_suffix(suffix)
+        if not path.is_file():
+            return None  # reported by the model loader
+        h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def check_settings(cfg: EvalConfig) -> None:
     """Records the settings of ``cfg.out`` on first use; a later run into the same folder
     with other settings would mix or reuse stale per-pair results, so it is refused."""
     path = Path(cfg.out) / "settings.json"
     mine = {k: v for k, v in asdict(cfg).items() if k not in _NEUTRAL}
+    mine["weights_digest"] = weights_digest(cfg.weights) if cfg.method == "lahnet" else None
     mine = json.loads(json.dumps(mine))  # tuples as lists, as stored
     if path.is_file():
         theirs = json.loads(path.read_text())

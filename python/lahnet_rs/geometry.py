@@ -17,6 +17,8 @@ SCHEMES: tuple[str, ...] = tuple(_native.schemes())
 DEFAULT_SCHEME: str = _native.DEFAULT_SCHEME
 
 MAX_BINS = 1 << 16
+MAX_ROUNDS = 64
+MAX_WINDOW_SIZE = 1 << 20  # as the core's windows::MAX_WINDOW_SIZE
 MAX_SEED = (1 << 64) - 1
 
 
@@ -80,11 +82,11 @@ def partition(
     ``"lsh-hilbert"``; all are validated for every scheme.
     """
     pts = as_points(points)
-    window_size = integer(window_size, "window_size", minimum=1)
+    window_size = integer(window_size, "window_size", minimum=1, maximum=MAX_WINDOW_SIZE)
     bins = integer(bins, "bins", minimum=2, maximum=MAX_BINS)
     if bins % 2:
         raise ValueError(f"bins must be even, got {bins}")
-    rounds = integer(rounds, "rounds", minimum=1)
+    rounds = integer(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
     seed = integer(seed, "seed", minimum=0, maximum=MAX_SEED)
     if not isinstance(scheme, str):
         raise TypeError(f"scheme must be a str, got {type(scheme).__name__}")
@@ -97,6 +99,10 @@ def partition(
 def lsh_projections(bins: int = 64, rounds: int = 4, seed: int = 0) -> npt.NDArray[np.float32]:
     """The Gaussian projections ``S`` (3, rounds, bins/2) that ``scheme="paper"`` draws
     (float32: the hash is computed in single precision)."""
+    bins = integer(bins, "bins", minimum=2, maximum=MAX_BINS)
+    if bins % 2:
+        raise ValueError(f"bins must be even, got {bins}")
+    rounds = integer(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS)
     return _native.lsh_projections(bins, rounds, integer(seed, "seed", minimum=0, maximum=MAX_SEED))
 
 

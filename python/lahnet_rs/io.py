@@ -17,6 +17,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from . import _native
+
 PathLike = str | os.PathLike[str]
 
 
@@ -113,38 +115,6 @@ def _pcd_header(data: bytes, path: Path) -> tuple[dict[str, list[str]], int]:
             return header, pos
 
 
-def _lzf_decompress(src: bytes, size: int) -> bytes:
-    """LZF (liblzf) decompression, as PCD's binary_compressed uses."""
-    out = bytearray()
-    i, n = 0, len(src)
-    while i < n:
-        ctrl = src[i]
-        i += 1
-        if ctrl < 32:  # literal run of ctrl + 1 bytes
-            if i + ctrl + 1 > n:
-                raise ValueError("truncated LZF literal")
-            out += src[i : i + ctrl + 1]
-            i += ctrl + 1
-        else:  # back reference
-            length = ctrl >> 5
-            if length == 7:
-                if i >= n:
-                    raise ValueError("truncated LZF reference")
-                length += src[i]
-                i += 1
-            if i >= n:
-                raise ValueError("truncated LZF reference")
-            ref = len(out) - ((ctrl & 0x1F) << 8) - src[i] - 1
-            i += 1
-            if ref < 0:
-                raise ValueError("LZF reference before the start of the output")
-            for k in range(length + 2):  # may overlap its own output
-                out.append(out[ref + k])
-    if len(out) != size:
-        raise ValueError(f"LZF data decompressed to {len(out)} bytes, expected {size}")
-    return bytes(out)
-
-
 def read_pcd(path: PathLike) -> npt.NDArray[np.float32]:
     """x, y, z of a PCD file (PCL's format v0.7): ascii, binary or binary_compressed."""
     path = Path(path)
@@ -201,9 +171,17 @@ def read_pcd(path: PathLike) -> npt.NDArray[np.float32]:
     if mode == "binary_compressed":
         if len(body) < 8:
             raise ValueError(f"{path}: PCD compressed data is truncated")
-        csize, usize = np.frombuffer(body[:8], dtype="<u4")
+        csize, usize = (int(v) for v in np.frombuffer(body[:8], dtype="<u4"))
+        point_bytes = sum(s * c for s, c in zip(sizes, counts, strict=True))
+        if usize != n * point_bytes:  # checked before any work: the header may lie
+            raise ValueError(
+                f"{path}: PCD compressed data holds {usize} bytes, the header's {n} points "
+                f"of {point_bytes} bytes need {n * point_bytes}"
+            )
+        if csize > len(body) - 8:
+            raise ValueError(f"{path}: PCD compressed data is truncated")
         try:
-            raw = _lzf_decompress(body[8 : 8 + int(csize)], int(usize))
+            raw = _native.lzf_decompress(body[8 : 8 + csize], usize)
         except ValueError as e:
             raise ValueError(f"{path}: corrupt PCD compressed data ({e})") from None
         cols = {}
@@ -265,8 +243,16 @@ _READERS = {
 }
 
 
-def read_points(path: PathLike) -> npt.NDArray[np.float32]:
-    """Read a point cloud (.ply, .pcd, .npy, .npz, .pth, KITTI .bin) as (N, 3) float32."""
+class MissingFileError(FileNotFoundError, ValueError):
+    """A named file does not exist: a FileNotFoundError that is also the ValueError of the
+    library's error contract (docs/errors.md)."""
+
+
+def read_points(path: PathLike, *, drop_nonfinite: bool = False) -> npt.NDArray[np.float32]:
+    """Read a point cloud (.ply, .pcd, .npy, .npz, .pth, KITTI .bin) as (N, 3) float32.
+
+    NaN / Inf points (organised scans mark missing pixels so) are refused with a ValueError
+    unless ``drop_nonfinite``, which removes them."""
     path = Path(path)
     reader = _READERS.get(path.suffix.lower())
     if reader is None:
@@ -274,8 +260,17 @@ def read_points(path: PathLike) -> npt.NDArray[np.float32]:
             f"{path}: unsupported suffix {path.suffix!r}; expected one of {sorted(_READERS)}"
         )
     if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file")
-    return reader(path)
+        raise MissingFileError(f"{path}: no such file")
+    pts = reader(path)
+    finite = np.isfinite(pts).all(axis=1)
+    if not finite.all():
+        if not drop_nonfinite:
+            raise ValueError(
+                f"{path}: {int((~finite).sum())} of {len(pts)} points are NaN or Inf; pass "
+                "drop_nonfinite=True to drop them"
+            )
+        pts = np.ascontiguousarray(pts[finite])
+    return pts
 
 
 def write_ply(path: PathLike, points: npt.ArrayLike) -> None:

@@ -18,22 +18,27 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from .correspond import as_transform
+from ._validate import as_points, number, positive_float
+from .correspond import as_transform, check_rotation
 from .ransac import as_correspondences
 
 
-def _rotation(t: Any) -> npt.NDArray[np.float64]:
-    arr = np.asarray(t, dtype=np.float64)
+def _rotation(t: Any, name: str = "rotation") -> npt.NDArray[np.float64]:
+    arr = np.asarray(t)
     if arr.shape == (4, 4):
-        return arr[:3, :3]
-    if arr.shape == (3, 3):
-        return arr
-    raise ValueError(f"expected a (3, 3) rotation or (4, 4) transform, got {arr.shape}")
+        return as_transform(arr, name)[:3, :3]
+    if arr.shape != (3, 3):
+        raise ValueError(f"{name}: expected a (3, 3) rotation or (4, 4) transform, got {arr.shape}")
+    r = np.asarray(arr, dtype=np.float64)
+    if not np.isfinite(r).all():
+        raise ValueError(f"{name} must be finite")
+    check_rotation(r, name)
+    return r
 
 
 def rre(t_est: Any, t_gt: Any) -> float:
     """Relative rotation error in degrees: ``arccos((tr(R_est^T R_gt) - 1) / 2)``."""
-    r = _rotation(t_est).T @ _rotation(t_gt)
+    r = _rotation(t_est, "t_est").T @ _rotation(t_gt, "t_gt")
     return float(np.degrees(np.arccos(np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0))))
 
 
@@ -46,9 +51,13 @@ def rte(t_est: Any, t_gt: Any) -> float:
 def inlier_ratio(src: Any, tgt: Any, correspondences: Any, t_gt: Any, tau1: float = 0.1) -> float:
     """Share of correspondences with ``|R_gt p + t_gt - q| < tau1`` (0 for none)."""
     corr = as_correspondences(correspondences)
+    as_points(src, "src"), as_points(tgt, "tgt")  # shape and dtype checks
+    s, t = np.asarray(src, dtype=np.float64), np.asarray(tgt, dtype=np.float64)
+    tau1 = positive_float(tau1, "tau1")
+    if not (np.isfinite(s).all() and np.isfinite(t).all()):
+        raise ValueError("inlier_ratio: src and tgt must be finite (NaN or Inf found)")
     if len(corr) == 0:
         return 0.0
-    s, t = np.asarray(src, dtype=np.float64), np.asarray(tgt, dtype=np.float64)
     if corr[:, 0].max() >= len(s) or corr[:, 1].max() >= len(t):
         raise ValueError("correspondence index out of range")
     g = as_transform(t_gt, "t_gt")
@@ -59,6 +68,13 @@ def inlier_ratio(src: Any, tgt: Any, correspondences: Any, t_gt: Any, tau1: floa
 def feature_match_recall(inlier_ratios: Sequence[float], tau2: float = 0.05) -> float:
     """Share of pairs whose inlier ratio is at least ``tau2`` (FCGF's ``>=``)."""
     ir = np.asarray(inlier_ratios, dtype=np.float64)
+    if ir.ndim != 1:
+        raise ValueError(f"inlier_ratios must be a flat sequence, got shape {ir.shape}")
+    if not (np.isfinite(ir).all() and ((ir >= 0) & (ir <= 1)).all()):
+        raise ValueError("inlier_ratios must lie in [0, 1] (NaN or out-of-range value found)")
+    tau2 = number(tau2, "tau2")
+    if not 0 <= tau2 <= 1:
+        raise ValueError(f"tau2 must be in [0, 1], got {tau2}")
     return float(np.mean(ir >= tau2)) if ir.size else 0.0
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _native
-from ._validate import as_points, integer, positive_float
+from ._validate import as_points, integer, number, positive_float
 from .correspond import as_transform, mutual_matches
 from .io import read_points
 from .ransac import RansacResult, ransac
@@ -51,10 +51,18 @@ def icp(
         t,
         init,
         positive_float(max_distance, "max_distance"),
-        integer(max_iterations, "max_iterations", minimum=1),
-        float(tolerance),
+        integer(max_iterations, "max_iterations", minimum=1, maximum=100_000),
+        number(tolerance, "tolerance"),
     )
     return IcpResult(m, fit, rmse, it)
+
+
+# The verdict's thresholds, calibrated on the dev-val pairs (scripts/calibrate_verdict.py,
+# docs/evaluation.md): an estimate with fewer inliers, or a smaller share of its
+# correspondences as inliers, is most often wrong.
+MIN_INLIERS = 10
+MIN_INLIER_RATIO = 0.02
+MIN_ICP_FITNESS = 0.05  # share of source points with a target point after ICP
 
 
 @dataclass(frozen=True)
@@ -78,8 +86,38 @@ class Registration:
     def inlier_rmse(self) -> float:
         return self.icp.inlier_rmse if self.icp is not None else self.ransac.inlier_rmse
 
+    @property
+    def num_inliers(self) -> int:
+        return int(self.ransac.inliers.sum())
+
+    @property
+    def reasons(self) -> list[str]:
+        """Why the estimate may be wrong (empty when it looks reliable)."""
+        why = []
+        if not self.ransac.success:
+            why.append("the estimator found no consensus")
+        if self.num_inliers < MIN_INLIERS:
+            why.append(f"too few inliers ({self.num_inliers} < {MIN_INLIERS})")
+        if self.inlier_ratio < MIN_INLIER_RATIO:
+            why.append(
+                f"low inlier ratio ({self.inlier_ratio:.3f} < {MIN_INLIER_RATIO} of "
+                f"{len(self.correspondences)} correspondences)"
+            )
+        if self.icp is not None and self.icp.fitness < MIN_ICP_FITNESS:
+            why.append(f"low fitness after ICP ({self.icp.fitness:.3f} < {MIN_ICP_FITNESS})")
+        return why
+
+    @property
+    def reliable(self) -> bool:
+        """The verdict: False flags an estimate that is likely wrong (see :attr:`reasons`);
+        its rates on the dev-val pairs are in docs/evaluation.md."""
+        return not self.reasons
+
     def to_json(self) -> dict[str, Any]:
         return {
+            "reliable": self.reliable,
+            "reasons": self.reasons,
+            "inliers": self.num_inliers,
             "transform": self.transform.tolist(),
             "fitness": self.fitness,
             "inlier_rmse": self.inlier_rmse,
@@ -213,7 +251,7 @@ def register(
 
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
-    n = integer(num_points, "num_points", minimum=3)
+    n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")

@@ -40,11 +40,13 @@ def registration_overlay(
     path: str | Path,
     *,
     title: str = "",
+    verdict: str = "",
     max_points: int = 30_000,
     views: tuple[tuple[int, int, str], ...] = ((0, 1, "top (x-y)"), (0, 2, "side (x-z)")),
 ) -> Path:
     """Source (orange) and target (blue) before and after ``transform`` in two projections
-    (``(axis, axis, label)``; default top x-y and side x-z), as a PNG."""
+    (``(axis, axis, label)``; default top x-y and side x-z), as a PNG with a legend and,
+    below the title, ``verdict`` (e.g. the registration's reliability and numbers)."""
     plt = _pyplot()
     src = _thin(np.asarray(source, np.float64), max_points, 1)
     tgt = _thin(np.asarray(target, np.float64), max_points, 2)
@@ -54,14 +56,19 @@ def registration_overlay(
     for col, (s, label) in enumerate(((src, "before"), (moved, "after"))):
         for row, (a, b, view) in enumerate(views):
             ax = axes[row, col]
-            ax.scatter(tgt[:, a], tgt[:, b], s=0.2, c="tab:blue", alpha=0.5, linewidths=0)
-            ax.scatter(s[:, a], s[:, b], s=0.2, c="tab:orange", alpha=0.5, linewidths=0)
+            ax.scatter(
+                tgt[:, a], tgt[:, b], s=0.2, c="tab:blue", alpha=0.5, linewidths=0, label="target"
+            )
+            ax.scatter(
+                s[:, a], s[:, b], s=0.2, c="tab:orange", alpha=0.5, linewidths=0, label="source"
+            )
+            ax.legend(loc="upper right", markerscale=20, fontsize=8)
             ax.set_aspect("equal")
             ax.set_title(f"{label}, {view}")
             ax.set_xticks([])
             ax.set_yticks([])
-    if title:
-        fig.suptitle(title)
+    if title or verdict:
+        fig.suptitle("\n".join(x for x in (title, verdict) if x))
     fig.tight_layout()
     return _save(plt, fig, path)
 

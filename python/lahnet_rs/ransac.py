@@ -69,11 +69,11 @@ def ransac(
         t,
         corr,
         positive_float(distance, "distance"),
-        integer(max_iterations, "max_iterations", minimum=1),
+        integer(max_iterations, "max_iterations", minimum=1, maximum=100_000_000),
         float(confidence),
         integer(seed, "seed", minimum=0, maximum=(1 << 64) - 1),
         positive_float(edge_ratio, "edge_ratio"),
-        integer(refine_rounds, "refine_rounds", minimum=0),
+        integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
     )
     return RansacResult(*out)
 

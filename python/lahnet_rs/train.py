@@ -22,7 +22,7 @@ import os
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from ._progress import progress_bar
-from ._validate import known_keys
+from ._validate import as_device
 from .correspond import mutual_matches
 from .data.collate import PairDataset, PairSample, collate_pairs
 from .data.devsplit import fragment_id, guard_training, split_fragments
@@ -40,91 +40,10 @@ from .data.training import TrainingPair, benchmark_pairs, fcgf_pairs
 from .geometry import voxelize
 from .loss import hardest_contrastive
 from .model import LAHNet, LAHNetConfig
+from .train_config import TrainConfig, add_arguments, config_from_args
 
 CHECKPOINT = "checkpoint.safetensors"
 BEST = "best.safetensors"
-
-
-@dataclass
-class TrainConfig:
-    data: list[str] = field(default_factory=list)
-    data_format: str = "benchmark"  # benchmark (3DMatch layout) | fcgf | kitti
-    kitti_train: list[int] = field(default_factory=lambda: [0, 1, 2, 3, 4, 5])
-    benchmark: str = "3DMatch"
-    benchmarks_dir: str | None = None  # gt folders, when not inside the data folders
-    split: str | None = None  # dev-train: only dev-scene pairs / scans of fragments 0-29
-    init_weights: str | None = None  # start from a saved model (fine-tuning)
-    val: str | None = None
-    val_split: str | None = None  # dev-val: validate on the dev scene's fragments 30-59
-    val_pairs: int = 50
-    select: str = "fmr"  # best epoch by: fmr (then IR) | rr (validation RR, then FMR, IR)
-    self_supervised: list[str] = field(default_factory=list)
-    self_supervised_overlap: tuple[float, float] = (0.3, 0.7)
-    out: str = "runs/lahnet"
-    epochs: int = 100
-    batch_size: int = 4
-    optimizer: str = "sgd"  # sgd (FCGF's recipe) | adam | adamw (momentum = beta1)
-    lr: float = 0.1
-    momentum: float = 0.8
-    weight_decay: float = 1e-4
-    gamma: float = 0.99
-    voxel_size: float = 0.025
-    rotation_deg: float = 180.0
-    positive_radius: float = 1.5
-    num_pos: int = 1024
-    num_neg: int = 256
-    pos_margin: float = 0.1
-    neg_margin: float = 1.4
-    safe_radius: float = 0.0  # m; > 0 drops negative candidates this close (loss.py)
-    val_points: int = 5000
-    tau1: float = 0.1
-    tau2: float = 0.05
-    workers: int = 0
-    seed: int = 0
-    amp: str = "none"  # none | bf16 | fp16 (autocast)
-    device: str | None = None
-    checkpoint_every: int = 0  # steps; 0 = at the end of every epoch only
-    max_steps_per_epoch: int = 0  # 0 = the whole epoch
-    progress: bool = True
-    model: dict[str, Any] = field(default_factory=dict)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        known_keys(cls, d, "training config")
-        cfg = cls(**d)
-        for name in ("data", "self_supervised"):
-            v = getattr(cfg, name)
-            setattr(cfg, name, [v] if isinstance(v, str) else list(v))
-        cfg.self_supervised_overlap = tuple(cfg.self_supervised_overlap)  # type: ignore[assignment]
-        if cfg.amp not in ("none", "bf16", "fp16"):
-            raise ValueError(f"amp must be none, bf16 or fp16, got {cfg.amp!r}")
-        if cfg.optimizer not in ("sgd", "adam", "adamw"):
-            raise ValueError(f"optimizer must be sgd, adam or adamw, got {cfg.optimizer!r}")
-        if cfg.select not in ("fmr", "rr"):
-            raise ValueError(f"select must be fmr or rr, got {cfg.select!r}")
-        if cfg.split is not None:
-            split_fragments(cfg.split)
-        if cfg.val_split is not None:
-            split_fragments(cfg.val_split)
-        if cfg.data_format not in ("benchmark", "fcgf", "kitti"):
-            raise ValueError(
-                f"data_format must be benchmark, fcgf or kitti, got {cfg.data_format!r}"
-            )
-        return cfg
-
-
-def load_config(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        d = yaml.safe_load(text)
-    else:
-        d = json.loads(text)
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: a training config must be a mapping")
-    return d
 
 
 # -- distributed --------------------------------------------------------------------------
@@ -156,8 +75,9 @@ def training_pairs(cfg: TrainConfig) -> list[TrainingPair | ScanCrop]:
         elif cfg.data_format == "kitti":
             pairs += kitti_training_pairs(d, cfg.kitti_train)
         else:
-            bench = ThreeDMatchBenchmark(d, cfg.benchmark, cfg.benchmarks_dir, split=cfg.split)
-            pairs += benchmark_pairs(bench)
+            for name in cfg.train_benchmarks or [cfg.benchmark]:
+                bench = ThreeDMatchBenchmark(d, name, cfg.benchmarks_dir, split=cfg.split)
+                pairs += benchmark_pairs(bench)
     for d in cfg.self_supervised:
         crops = scan_crops(d, overlap=cfg.self_supervised_overlap)
         if keep is not None:
@@ -348,7 +268,7 @@ class Trainer:
                 f"batch_size {cfg.batch_size} must be a multiple of the {self.world} processes"
             )
         if cfg.device:
-            self.device = torch.device(cfg.device)
+            self.device = as_device(cfg.device)
         elif torch.cuda.is_available():
             self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
         else:
@@ -625,89 +545,42 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     return model.save(out)
 
 
-def train(cfg: TrainConfig, *, resume: bool = False) -> Path:
-    """Trains and exports; returns the path of the exported weights."""
+RUN_FILES = (CHECKPOINT, BEST, "metrics.csv", "model.safetensors", "model.json")
+
+
+def check_out(out: str | Path, *, resume: bool, overwrite: bool) -> None:
+    """Refuses to start a fresh run over an earlier one: it would overwrite its checkpoint
+    and model and append to its log. ``overwrite`` deletes the earlier run's files first."""
+    found = [Path(out) / f for f in RUN_FILES if (Path(out) / f).exists()]
+    if not found or resume:
+        return
+    if not overwrite:
+        raise ValueError(
+            f"{out} already holds a training run ({found[0].name}); pass --resume to continue "
+            "it or --overwrite to replace it"
+        )
+    for f in found:
+        f.unlink()
+
+
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> Path:
+    """Trains and exports; returns the path of the exported weights. A fresh run (no
+    ``resume``) into a folder holding an earlier run needs ``overwrite``."""
+    if resume and overwrite:
+        raise ValueError("resume and overwrite exclude each other")
+    if int(os.environ.get("RANK", "0")) == 0:
+        check_out(cfg.out, resume=resume, overwrite=overwrite)
     trainer = Trainer(cfg)
     if resume:
         trainer.resume()
     return trainer.fit()
 
 
-# -- command line -------------------------------------------------------------------------
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="YAML or JSON training config")
-    p.add_argument("--data", action="append", help="training data folder (repeatable)")
-    p.add_argument("--val", help="validation benchmark folder (3DMatch layout)")
-    p.add_argument(
-        "--self-supervised",
-        action="append",
-        dest="self_supervised",
-        help="folder of unlabelled scans to make crop pairs from (repeatable)",
-    )
-    p.add_argument(
-        "--split", help="dev-train: use only the dev scene's fragments 0-29 of --data / scans"
-    )
-    p.add_argument("--val-split", dest="val_split", help="dev-val: validate on fragments 30-59")
-    p.add_argument(
-        "--benchmarks-dir", dest="benchmarks_dir", help="gt folders (3DMatch/, 3DLoMatch/)"
-    )
-    p.add_argument("--init-weights", dest="init_weights", help="fine-tune from a saved model")
-    p.add_argument("--epochs", type=int)
-    p.add_argument("--batch-size", type=int, dest="batch_size")
-    p.add_argument("--workers", type=int)
-    p.add_argument("--out", help="output folder (checkpoints, metrics.csv, model.*)")
-    p.add_argument("--amp", choices=("none", "bf16", "fp16"))
-    p.add_argument("--device")
-    p.add_argument("--seed", type=int)
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override any config key (JSON value), e.g. --set lr=0.05",
-    )
-
-
-def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    d: dict[str, Any] = load_config(args.config) if args.config else {}
-    for key in (
-        "data",
-        "val",
-        "split",
-        "val_split",
-        "benchmarks_dir",
-        "init_weights",
-        "self_supervised",
-        "epochs",
-        "batch_size",
-        "workers",
-        "out",
-        "amp",
-        "device",
-        "seed",
-    ):
-        v = getattr(args, key, None)
-        if v is not None:
-            d[key] = v
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        try:
-            d[key] = json.loads(value)
-        except json.JSONDecodeError:
-            d[key] = value
-    return TrainConfig.from_dict(d)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m lahnet_rs.train", description=__doc__)
     add_arguments(p)
     args = p.parse_args(argv)
-    path = train(config_from_args(args), resume=args.resume)
+    path = train(config_from_args(args), resume=args.resume, overwrite=args.overwrite)
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"exported {path}")
     return 0

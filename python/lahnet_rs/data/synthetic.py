@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from .._validate import integer, positive_float
 from ..correspond import overlap_ratio
 from ..geometry import voxel_downsample
 from ..gtlog import GtRecord, write_gt_info, write_gt_log
@@ -197,6 +198,10 @@ def _relative(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
     return np.linalg.inv(pi) @ pj
 
 
+MIN_BAND = 0.02  # narrowest overlap band accepted
+MAX_BARREN_SCENES = 12  # scenes in a row without a pair in the band before giving up
+
+
 def synth_indoor(
     out: str | Path,
     pairs: int,
@@ -219,11 +224,18 @@ def synth_indoor(
     Fragments are in their first camera's frame, as 3DMatch's; ``world_frame=True`` writes
     them in the room's frame instead (every ground truth the identity): pairs that need no
     rotation invariance, for quick learning checks."""
-    lo, hi = overlap
+    lo, hi = (float(v) for v in overlap)
     if not 0 <= lo < hi <= 1:
         raise ValueError(f"overlap band must satisfy 0 <= lo < hi <= 1, got {overlap}")
-    if pairs < 1:
-        raise ValueError(f"pairs must be >= 1, got {pairs}")
+    if hi - lo < MIN_BAND:
+        raise ValueError(
+            f"overlap band {lo}-{hi} is narrower than {MIN_BAND}: almost no pair falls in it"
+        )
+    integer(pairs, "pairs", minimum=1, maximum=1_000_000)
+    integer(fragments_per_scene, "fragments_per_scene", minimum=2, maximum=64)
+    integer(frames_per_fragment, "frames_per_fragment", minimum=1, maximum=64)
+    integer(max_pairs_per_scene, "max_pairs_per_scene", minimum=1)
+    positive_float(grid, "grid")
     # Fused Kinect fragments stay rough: 3DMatch's flattest surfaces scatter by 3-4 mm at
     # 6 cm (fusion averages the white noise, but depth bias and pose drift remain), so the
     # per-frame noise is kept at 3/4 of the sensor model rather than averaged away.
@@ -232,9 +244,13 @@ def synth_indoor(
     report = SynthReport(out=out)
     t0 = time.perf_counter()
     scene_idx = 0
+    barren = 0  # scenes in a row without a pair in the band
     while report.pairs < pairs:
-        if scene_idx > 50 + 20 * pairs:
-            raise RuntimeError(f"could not find pairs with overlap in {overlap} (band too narrow?)")
+        if barren >= MAX_BARREN_SCENES:
+            raise ValueError(
+                f"no fragment pair with overlap in ({lo}, {hi}] in {barren} scenes in a row: "
+                "the band is not reachable with these settings"
+            )
         rng = np.random.default_rng([seed, scene_idx])
         scene_idx += 1
         scene = indoor_scene(rng)
@@ -253,6 +269,7 @@ def synth_indoor(
                     found.append((i, j, ov, t))
         rng.shuffle(found)
         found = sorted(found[: min(max_pairs_per_scene, pairs - report.pairs)])
+        barren = 0 if found else barren + 1
         if not found:
             continue
         name = f"synth-{seed}-{scene_idx - 1:04d}"
@@ -312,6 +329,10 @@ def synth_outdoor(
     """Writes a KITTI odometry sequence: ``scans`` LiDAR scans ``step`` metres apart along a
     street, ``sequences/<seq>/velodyne/%06d.bin`` and ``poses/<seq>.txt`` (camera-0 poses,
     T_world<-cam0, 12 values per line, with FCGF's fixed velodyne-to-camera matrix)."""
+    integer(scans, "scans", minimum=1, maximum=100_000)
+    positive_float(step, "step")
+    if not (isinstance(sequence, str) and sequence.isalnum()):
+        raise ValueError(f"sequence must be a short alphanumeric name, got {sequence!r}")
     rng = np.random.default_rng([seed, 1])
     length = scans * step + 40
     scene = street_scene(rng, length)

@@ -13,13 +13,53 @@ import numpy as np
 import torch
 from torch import nn
 
-from .._validate import known_keys
-from ..geometry import DEFAULT_SCHEME, voxelize
+from .._validate import as_device, known_keys
+from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, SCHEMES, voxelize
 from .attention import GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
 from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
 
 FORMAT = "lahnet-model/1"
+
+# Limits of every integer config value: generous for real networks, small enough that no
+# value can make a layer, a window or an attention matrix too large to allocate.
+_LIMITS: dict[str, tuple[int, int]] = {
+    "in_channels": (1, 64),
+    "out_channels": (1, 1024),
+    "channels": (1, 4096),
+    "tr_channels": (1, 4096),
+    "conv1_kernel": (1, 15),
+    "gt_levels": (0, 3),
+    "gt_windows": (1, 4096),
+    "gt_heads": (1, 64),
+    "gt_head_dims": (1, 1024),
+    "cwn": (0, 64),
+    "it_window": (1, 4096),
+    "it_heads": (1, 64),
+    "it_head_dim": (1, 1024),
+    "ffn_ratio": (1, 16),
+    "bins": (2, MAX_BINS),
+    "rounds": (1, MAX_ROUNDS),
+    "seed": (0, (1 << 64) - 1),
+}
+_TUPLES = ("channels", "tr_channels", "gt_levels", "gt_windows", "gt_heads", "gt_head_dims")
+_INTS = tuple(k for k in _LIMITS if k not in _TUPLES)
+_BOOLS = (
+    "normalize",
+    "group_transformer",
+    "interaction_transformer",
+    "positional_encoding",
+    "zero_init_residual",
+)
+
+
+def _int_in(name: str, v: Any) -> int:
+    lo, hi = _LIMITS[name]
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise TypeError(f"LAHNet config {name} must be an integer, got {v!r}")
+    if not lo <= v <= hi:
+        raise ValueError(f"LAHNet config {name} must be in [{lo}, {hi}], got {v}")
+    return int(v)
 
 
 @dataclass
@@ -62,22 +102,38 @@ class LAHNetConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in (
-            "channels",
-            "tr_channels",
-            "gt_levels",
-            "gt_windows",
-            "gt_heads",
-            "gt_head_dims",
-        ):
-            setattr(self, name, tuple(int(v) for v in getattr(self, name)))
+        # A model file is input: every value is checked against limits before any layer or
+        # window is allocated from it (a huge window size would abort the process).
+        for name in _TUPLES:
+            v = getattr(self, name)
+            if not isinstance(v, (tuple, list)):
+                raise TypeError(f"LAHNet config {name} must be a list, got {type(v).__name__}")
+            setattr(self, name, tuple(_int_in(name, x) for x in v))
+        for name in _INTS:
+            setattr(self, name, _int_in(name, getattr(self, name)))
+        for name in _BOOLS:
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"LAHNet config {name} must be true or false")
+        for name in ("channels", "tr_channels"):
+            if len(getattr(self, name)) != 4:
+                raise ValueError(f"LAHNet config {name} must hold 4 values (one per level)")
         n = len(self.gt_levels)
         if not (len(self.gt_windows) == len(self.gt_heads) == len(self.gt_head_dims) == n):
             raise ValueError("gt_levels, gt_windows, gt_heads, gt_head_dims must match in length")
-        if any(not 0 <= lv < 4 for lv in self.gt_levels):
-            raise ValueError(f"gt_levels must be in [0, 3], got {self.gt_levels}")
-        if self.cwn < 0:
-            raise ValueError(f"cwn must be >= 0, got {self.cwn}")
+        if self.bins % 2:
+            raise ValueError(f"LAHNet config bins must be even, got {self.bins}")
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"LAHNet config scheme must be one of {SCHEMES}, got {self.scheme!r}")
+        m = self.bn_momentum
+        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1:
+            raise ValueError(f"LAHNet config bn_momentum must be in [0, 1], got {m!r}")
+        v = self.voxel_size
+        if v is not None and (
+            isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e3
+        ):
+            raise ValueError(f"LAHNet config voxel_size must be a positive size in m, got {v!r}")
+        if not isinstance(self.extra, dict):
+            raise TypeError("LAHNet config extra must be a mapping")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LAHNetConfig:
@@ -263,18 +319,31 @@ def load_model(path: str | Path, *, device: torch.device | str | None = None) ->
         raise ValueError(f"{cfg_path} is not valid JSON: {e}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{cfg_path} is not a lahnet model config (format {FORMAT!r})")
-    model = LAHNet(LAHNetConfig.from_dict(meta["config"]))
+    if not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{cfg_path} has no config mapping")
+    try:
+        model = LAHNet(LAHNetConfig.from_dict(meta["config"]))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{cfg_path}: {e}") from None
     try:
         state = load_file(str(w_path))
     except (SafetensorError, OSError) as e:
         raise ValueError(f"cannot read weights {w_path}: {e}") from None
+    expected = model.state_dict()
+    wrong = [
+        f"{k} {tuple(v.shape)} (config: {tuple(expected[k].shape)})"
+        for k, v in state.items()
+        if k in expected and v.shape != expected[k].shape
+    ]
+    if wrong:
+        raise ValueError(f"{w_path} does not match its config: tensor shapes {wrong[:3]}")
     missing, unexpected = model.load_state_dict(state, strict=False)
     if missing or unexpected:
         raise ValueError(
             f"{w_path} does not match its config: missing {missing[:5]}, unexpected "
             f"{unexpected[:5]}"
         )
-    return model.to(device or "cpu").eval()
+    return model.to(as_device(device)).eval()
 
 
 @torch.no_grad()
@@ -294,7 +363,7 @@ def extract_features(
     from .._validate import as_points
 
     if device is not None:
-        model = model.to(device)
+        model = model.to(as_device(device))
     pts = []
     plans = []
     for cloud in (source, target):

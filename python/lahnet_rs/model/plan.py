@@ -17,8 +17,8 @@ import numpy.typing as npt
 import torch
 
 from .. import _native
-from .._validate import integer
-from ..geometry import DEFAULT_SCHEME, SCHEMES
+from .._validate import as_device, integer
+from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, MAX_WINDOW_SIZE, SCHEMES
 
 I64 = npt.NDArray[np.int64]
 
@@ -89,6 +89,15 @@ class GeometryPlan:
         return len(self.coords)
 
 
+def _window_spec(w: Any) -> tuple[int, int]:
+    if not isinstance(w, (tuple, list)) or len(w) != 2:
+        raise TypeError(f"each window must be a (level, size) pair, got {w!r}")
+    return (
+        integer(w[0], "window level", minimum=0, maximum=7),
+        integer(w[1], "window size", minimum=1, maximum=MAX_WINDOW_SIZE),
+    )
+
+
 def geometry_plan(
     coords: Any,
     *,
@@ -110,18 +119,15 @@ def geometry_plan(
         raise ValueError("voxel coordinates must lie within ±2^29 (is the voxel size too small?)")
     if scheme not in SCHEMES:
         raise ValueError(f"scheme must be one of {SCHEMES}, got {scheme!r}")
-    specs = [
-        (integer(lv, "window level", minimum=0), integer(sz, "window size", minimum=1))
-        for lv, sz in windows
-    ]
+    specs = [_window_spec(w) for w in windows]
     d = _native.geometry_plan(
         np.ascontiguousarray(arr, dtype=np.int32),
         integer(levels, "levels", minimum=1, maximum=8),
         integer(conv1_kernel, "conv1_kernel", minimum=1, maximum=15),
         specs,
         scheme,
-        integer(bins, "bins", minimum=2),
-        integer(rounds, "rounds", minimum=1),
+        integer(bins, "bins", minimum=2, maximum=MAX_BINS),
+        integer(rounds, "rounds", minimum=1, maximum=MAX_ROUNDS),
         integer(seed, "seed", minimum=0, maximum=(1 << 64) - 1),
     )
     return GeometryPlan(
@@ -210,7 +216,7 @@ def collate_plans(
     """Concatenates plans (the same levels and window specs) into one batch on ``device``."""
     if not plans:
         raise ValueError("collate_plans needs at least one plan")
-    dev = torch.device(device) if device is not None else torch.device("cpu")
+    dev = as_device(device)
     levels = plans[0].num_levels
     if any(p.num_levels != levels or p.windows.keys() != plans[0].windows.keys() for p in plans):
         raise ValueError("plans to batch must have the same levels and window specs")

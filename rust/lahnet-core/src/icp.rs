@@ -3,6 +3,9 @@
 //! `max_distance` rejected, Kabsch on the rest, until the update is below `tolerance`.
 
 use crate::error::{invalid, Result};
+
+/// Each ICP iteration is a nearest-neighbour pass over the source: more is a hang.
+pub const MAX_ITERATIONS: usize = 100_000;
 use crate::knn::{apply, check_transform, Transform, Tree};
 use crate::points::{check_finite, Point};
 use crate::se3::{kabsch, Rigid};
@@ -82,6 +85,12 @@ pub fn icp(
     }
     if !(params.tolerance.is_finite() && params.tolerance >= 0.0) {
         return invalid("tolerance must be a finite number >= 0");
+    }
+    if params.max_iterations > MAX_ITERATIONS {
+        return invalid(format!(
+            "max_iterations must be at most {MAX_ITERATIONS}, got {}",
+            params.max_iterations
+        ));
     }
     let tree = Tree::new(tgt)?;
     let mut t = *init;

@@ -8,9 +8,10 @@
 //! index and results are sorted by `(distance, index)`, so answers do not depend on the
 //! traversal or on the thread count.
 
-use crate::error::{invalid, Result};
+use crate::error::{invalid, Error, Result};
 use crate::points::{bounds, check_finite, check_len, Point};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// A rigid transform, row-major 4x4 in `f64` (`y = R x + t`).
 pub type Transform = [[f64; 4]; 4];
@@ -109,6 +110,7 @@ impl Tree {
     pub fn new(points: &[Point]) -> Result<Self> {
         check_len(points)?;
         check_finite(points)?;
+        check_magnitude(points)?;
         // Points travel with their indices, so the build reads memory in order.
         let mut items: Vec<(Point, u32)> = points
             .par_iter()
@@ -306,7 +308,24 @@ pub(crate) fn check_transform(t: &Transform) -> Result<()> {
     if t[3] != [0.0, 0.0, 0.0, 1.0] {
         return invalid("transform must be a 4x4 rigid transform with last row [0, 0, 0, 1]");
     }
-    Ok(())
+    crate::se3::check_rotation(&std::array::from_fn(|i| [t[i][0], t[i][1], t[i][2]]))
+}
+
+/// Largest coordinate magnitude of searched points: squared float32 distances of points
+/// within it stay finite (beyond ~1e19 they overflow to inf and the nearest is wrong).
+pub const MAX_COORDINATE: f32 = 1e18;
+
+fn check_magnitude(points: &[Point]) -> Result<()> {
+    let bad = points
+        .par_iter()
+        .position_first(|p| p.iter().any(|v| v.abs() > MAX_COORDINATE));
+    match bad {
+        Some(row) => invalid(format!(
+            "coordinates must lie within ±{MAX_COORDINATE:e}: row {row} is beyond (squared \
+             distances would overflow)"
+        )),
+        None => Ok(()),
+    }
 }
 
 fn check_radius(r: f64) -> Result<()> {
@@ -329,6 +348,7 @@ pub fn knn(points: &[Point], queries: &[Point], k: usize) -> Result<(Vec<f32>, V
         ));
     }
     check_finite(queries)?;
+    check_magnitude(queries)?;
     let tree = Tree::new(points)?;
     let mut dist = vec![0f32; queries.len() * k];
     let mut index = vec![0u32; queries.len() * k];
@@ -362,19 +382,36 @@ pub fn radius_pairs(
         check_transform(t)?;
     }
     let tree = Tree::new(tgt)?;
+    // The output size follows from the radius, not from any count the caller gave: a huge
+    // radius on large clouds would ask for N*M pairs, so the search stops at a limit.
+    let total = AtomicUsize::new(0);
     let rows: Vec<Vec<[u32; 2]>> = src
         .par_iter()
         .enumerate()
         .map(|(i, p)| {
+            if total.load(Ordering::Relaxed) > MAX_PAIRS {
+                return Vec::new();
+            }
             let q = transform.map_or(*p, |t| apply(t, p));
-            tree.within(&q, r as f32)
+            let row: Vec<[u32; 2]> = tree
+                .within(&q, r as f32)
                 .into_iter()
                 .map(|j| [i as u32, j])
-                .collect()
+                .collect();
+            total.fetch_add(row.len(), Ordering::Relaxed);
+            row
         })
         .collect();
+    if total.load(Ordering::Relaxed) > MAX_PAIRS {
+        return Err(Error::TooLarge(format!(
+            "more than {MAX_PAIRS} pairs lie within r = {r}: use a smaller radius"
+        )));
+    }
     Ok(rows.into_iter().flatten().collect())
 }
+
+/// Most pairs [`radius_pairs`] returns (2 GiB of indices).
+pub const MAX_PAIRS: usize = 1 << 28;
 
 /// Share of source points that, moved by `transform`, have a target point within `r`.
 pub fn overlap_ratio(src: &[Point], tgt: &[Point], transform: &Transform, r: f64) -> Result<f64> {

@@ -14,6 +14,7 @@ pub mod icp;
 pub mod kernel_map;
 pub mod knn;
 pub mod lsh;
+pub mod lzf;
 pub mod matching;
 pub mod plan;
 pub mod points;

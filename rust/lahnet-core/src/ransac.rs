@@ -180,6 +180,11 @@ pub(crate) fn check_correspondences(
     crate::points::check_finite(tgt)
 }
 
+/// Bounds of the loop counts: beyond them a call would run for hours (each refinement round
+/// scans every correspondence), which is a hang to the user.
+pub const MAX_ITERATIONS: usize = 100_000_000;
+pub const MAX_REFINE_ROUNDS: usize = 1000;
+
 fn check(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &RansacParams) -> Result<()> {
     check_correspondences(src, tgt, corr, "RANSAC")?;
     if !(prm.distance.is_finite() && prm.distance > 0.0) {
@@ -194,8 +199,17 @@ fn check(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &RansacParams) ->
             prm.confidence
         ));
     }
-    if prm.max_iterations == 0 {
-        return invalid("max_iterations must be >= 1");
+    if prm.max_iterations == 0 || prm.max_iterations > MAX_ITERATIONS {
+        return invalid(format!(
+            "max_iterations must be in 1..={MAX_ITERATIONS}, got {}",
+            prm.max_iterations
+        ));
+    }
+    if prm.refine_rounds > MAX_REFINE_ROUNDS {
+        return invalid(format!(
+            "refine_rounds must be at most {MAX_REFINE_ROUNDS}, got {}",
+            prm.refine_rounds
+        ));
     }
     if !(prm.edge_ratio > 0.0 && prm.edge_ratio <= 1.0) {
         return invalid(format!(

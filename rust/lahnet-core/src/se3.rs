@@ -102,6 +102,28 @@ fn rotation_from_covariance(h: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     Some(v * u.transpose())
 }
 
+/// Largest deviation of `RᵀR` from the identity accepted as a rotation (float32 inputs and
+/// printed ground truth carry ~1e-6; a scale or shear is far beyond).
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// Rejects matrices that are not rotations (scale, shear, reflection): functions that
+/// assume a rigid motion would otherwise return a silent wrong answer.
+pub fn check_rotation(r: &[[f64; 3]; 3]) -> crate::Result<()> {
+    let m = Matrix3::from_fn(|i, j| r[i][j]);
+    let err = (m.transpose() * m - Matrix3::identity()).abs().max();
+    if err.is_nan() || err > ROTATION_TOLERANCE {
+        return Err(crate::Error::InvalidArgument(format!(
+            "transform must be rigid: its rotation part is not orthonormal (|RᵀR - I| = {err:.2e})"
+        )));
+    }
+    if m.determinant() <= 0.0 {
+        return Err(crate::Error::InvalidArgument(
+            "transform must be rigid: its rotation part is a reflection (det < 0)".into(),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

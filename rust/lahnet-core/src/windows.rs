@@ -123,9 +123,15 @@ impl Partition {
     }
 }
 
+/// Largest window: the padded index is allocated before any point is placed, so an absurd
+/// size must fail here rather than abort the process in the allocator.
+pub const MAX_WINDOW_SIZE: usize = 1 << 20;
+
 pub fn check_window_size(window_size: usize) -> Result<()> {
-    if window_size == 0 {
-        return invalid("window_size must be positive, got 0");
+    if window_size == 0 || window_size > MAX_WINDOW_SIZE {
+        return invalid(format!(
+            "window_size must be in [1, {MAX_WINDOW_SIZE}], got {window_size}"
+        ));
     }
     Ok(())
 }

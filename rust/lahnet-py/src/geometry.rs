@@ -124,3 +124,14 @@ pub fn schemes() -> Vec<&'static str> {
         )
         .collect()
 }
+
+/// LZF decompression of PCD `binary_compressed` data into exactly `size` bytes.
+#[pyfunction]
+pub fn lzf_decompress<'py>(
+    py: Python<'py>,
+    data: &[u8],
+    size: usize,
+) -> PyResult<Bound<'py, pyo3::types::PyBytes>> {
+    let out = run(py, || lahnet_core::lzf::decompress(data, size))?;
+    Ok(pyo3::types::PyBytes::new(py, &out))
+}

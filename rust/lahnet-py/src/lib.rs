@@ -46,7 +46,9 @@ mod _native {
     #[pymodule_export]
     use super::estimation::{icp, knn, mutual_matches, overlap_ratio, radius_pairs, ransac, sc2};
     #[pymodule_export]
-    use super::geometry::{lsh_projections, partition, random_frame, schemes, voxel_downsample};
+    use super::geometry::{
+        lsh_projections, lzf_decompress, partition, random_frame, schemes, voxel_downsample,
+    };
     #[pymodule_export]
     use super::plan::geometry_plan;
     #[pymodule_export]
