@@ -56,3 +56,14 @@ def test_core_and_help_do_not_import_torch():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_shipped_configs_load_by_name():
+    from lahnet_rs.train_config import TrainConfig, config_names, find_config, load_config
+
+    assert {"synthetic-3dmatch", "dev-finetune"} <= set(config_names())
+    for name in config_names():
+        TrainConfig.from_dict(load_config(name))  # every shipped config is valid
+    assert find_config("configs/dev-finetune.yaml") == find_config("dev-finetune")
+    with pytest.raises(ValueError, match="shipped configs"):
+        find_config("no-such-config")

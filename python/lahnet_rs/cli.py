@@ -382,7 +382,9 @@ def _parser() -> argparse.ArgumentParser:
     from .train_config import add_arguments
 
     p = sub.add_parser(
-        "train", formatter_class=fmt, help="train LAHNet (FCGF's recipe); see configs/*.yaml"
+        "train",
+        formatter_class=fmt,
+        help="train LAHNet (FCGF's recipe); see lahnet_rs/configs/*.yaml (--config NAME)",
     )
     add_arguments(p)
     p.set_defaults(func=train_command)

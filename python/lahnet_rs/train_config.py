@@ -145,8 +145,28 @@ def _check_ranges(cfg: TrainConfig) -> None:
         LAHNetConfig.from_dict({"seed": 0, **cfg.model})  # the architecture, checked early
 
 
+CONFIGS = Path(__file__).resolve().parent / "configs"
+
+
+def config_names() -> list[str]:
+    """The configs shipped in the package (``lahnet train --config NAME``)."""
+    return sorted(p.stem for p in CONFIGS.glob("*.yaml"))
+
+
+def find_config(name: str | Path) -> Path:
+    """A config file: an existing path, else a shipped config by name (``dev-finetune``,
+    ``configs/dev-finetune.yaml`` and ``dev-finetune.yaml`` all name the same one)."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    shipped = CONFIGS / f"{path.stem}.yaml"
+    if shipped.is_file():
+        return shipped
+    raise ValueError(f"no config file {name}; shipped configs: {', '.join(config_names())}")
+
+
 def load_config(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
+    path = find_config(path)
     text = path.read_text()
     if path.suffix in (".yaml", ".yml"):
         import yaml

@@ -1,7 +1,7 @@
 # Fine-tune the bundled weights (synthetic indoor, 5 cm) on the real dev scene's dev-train
 # split (redkitchen fragments 0-29; labelled 3DMatch pairs + crop pairs of the same scans),
 # full rotation augmentation, validated on dev-val (fragments 30-59), best epoch by dev-val RR.
-#   lahnet train --config configs/dev-finetune.yaml --out RUN_DIR   (from the repository root)
+#   lahnet train --config dev-finetune --out RUN_DIR   (from the repository root)
 data: [../shared/data/real/3dmatch-dev]
 benchmarks_dir: ../shared/data/real/benchmarks
 split: dev-train

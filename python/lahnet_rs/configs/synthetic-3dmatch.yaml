@@ -1,7 +1,7 @@
 # LAHNet on synthetic 3DMatch-like data written by `lahnet synth` (indoor, 2.5 cm voxels).
 #   lahnet synth --out data/synth-train --pairs 2000 --seed 1
 #   lahnet synth --out data/synth-val --pairs 100 --seed 2
-#   lahnet train --config configs/synthetic-3dmatch.yaml
+#   lahnet train --config synthetic-3dmatch
 data: [data/synth-train]
 val: data/synth-val
 val_pairs: 50

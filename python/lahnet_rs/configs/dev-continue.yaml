@@ -1,6 +1,6 @@
 # Continue the dev-train run behind the default weights with the 3DLoMatch (10-30 % overlap)
 # dev-train pairs added to the 3DMatch ones and lower-overlap crop pairs; lower learning rate.
-#   lahnet train --config configs/dev-continue.yaml --out RUN_DIR   (from the repository root)
+#   lahnet train --config dev-continue --out RUN_DIR   (from the repository root)
 data: [../shared/data/real/3dmatch-dev]
 benchmarks_dir: ../shared/data/real/benchmarks
 benchmark: 3DMatch
