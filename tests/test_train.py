@@ -309,5 +309,8 @@ def test_short_training_raises_held_out_fmr(tmp_path: Path, source: str) -> None
         f"{fmr0:.2f} -> {fmr1:.2f}, IR {ir0:.3f} -> {ir1:.3f}"
     )
     assert np.mean(losses[-4:]) < 0.9 * np.mean(losses[:4])
-    assert ir1 > 1.6 * ir0
+    # Measured with the realistic-size fragments (>= 1.5 m, >= 2000 voxels of 5 cm): IR
+    # 0.090 -> 0.143 and FMR 0.25 -> 1.00 (labelled); untrained IR is higher on the larger
+    # fragments, so the IR factor is 1.4 rather than the 1.6 of the smaller ones.
+    assert ir1 > 1.4 * ir0
     assert fmr1 >= 0.75 and fmr1 >= fmr0 + 0.5

@@ -62,6 +62,10 @@ def demo(args: argparse.Namespace) -> int:
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}; "
         + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
     )
+    print(
+        "the library's own verdict (without the ground truth): "
+        + ("reliable" if reg.reliable else "UNRELIABLE: " + "; ".join(reg.reasons))
+    )
     return 0
 
 
@@ -111,13 +115,9 @@ def synth(args: argparse.Namespace) -> int:
             f"in {time.perf_counter() - t:.1f} s"
         )
         return 0
-    done = 0
+    from ._progress import progress_bar
 
-    def progress(k: int) -> None:
-        nonlocal done
-        done += k
-        print(f"\r{done}/{args.pairs} pairs", end="", file=sys.stderr, flush=True)
-
+    bar = progress_bar(not args.no_progress, total=args.pairs, desc="pairs", unit="pair")
     rep = synth_indoor(
         args.out,
         args.pairs,
@@ -125,9 +125,9 @@ def synth(args: argparse.Namespace) -> int:
         seed=args.seed,
         grid=args.grid,
         benchmark=args.benchmark,
-        progress=progress,
+        progress=bar.update,
     )
-    print(file=sys.stderr)
+    bar.close()
     print(
         f"wrote {rep.pairs} pairs ({rep.fragments} fragments, {rep.scenes} scenes, overlap "
         f"{min(rep.overlaps):.2f}-{max(rep.overlaps):.2f}) to {rep.out} in {rep.seconds:.1f} s "
@@ -316,6 +316,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--benchmark", default="3DMatch", help="ground-truth folder name, indoor")
     p.add_argument("--scans", type=int, default=60, help="LiDAR scans, outdoor")
     p.add_argument("--sequence", default="00", help="KITTI sequence name, outdoor")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=synth)
     p = sub.add_parser(
         "register", formatter_class=fmt, help="register SRC onto TGT; prints the 4x4 transform"

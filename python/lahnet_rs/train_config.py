@@ -214,6 +214,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device")
     p.add_argument("--seed", type=int)
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--overwrite", action="store_true", help="replace an earlier run in OUT (else refused)"
     )
@@ -247,6 +248,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         v = getattr(args, key, None)
         if v is not None:
             d[key] = v
+    if getattr(args, "no_progress", False):
+        d["progress"] = False
     for item in args.set:
         key, sep, value = item.partition("=")
         if not sep:

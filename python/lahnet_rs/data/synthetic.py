@@ -199,6 +199,20 @@ def _relative(pi: np.ndarray, pj: np.ndarray) -> np.ndarray:
 
 
 MIN_BAND = 0.02  # narrowest overlap band accepted
+# Fragments smaller than real ones are skipped: the dev-train fragments of 3DMatch's
+# redkitchen span 2.5-3.0 m along their longest axis (10th-90th percentile) and hold 3 029
+# voxels of 5 cm at least (3 940-6 194); a camera facing a near wall gave 0.6-0.9 m.
+MIN_EXTENT = 1.5  # m, longest side of the bounding box
+MIN_VOXELS_5CM = 2000
+
+
+def _realistic_size(points: np.ndarray) -> bool:
+    if len(points) < MIN_VOXELS_5CM:
+        return False
+    extent = float((points.max(0) - points.min(0)).max())
+    return extent >= MIN_EXTENT and len(voxel_downsample(points, 0.05)) >= MIN_VOXELS_5CM
+
+
 MAX_BARREN_SCENES = 12  # scenes in a row without a pair in the band before giving up
 
 
@@ -259,9 +273,10 @@ def synth_indoor(
         views = _view_poses(rng, scene.free, fragments_per_scene)
         frags = [_fragment(shapes, v, cam, frames_per_fragment, grid, rng) for v in views]
         found = []
+        sized = [_realistic_size(f.points) for f in frags]
         for i in range(len(frags)):
             for j in range(i + 1, len(frags)):
-                if min(len(frags[i].points), len(frags[j].points)) < 2000:
+                if not (sized[i] and sized[j]):
                     continue
                 t = _relative(frags[i].pose, frags[j].pose)
                 ov = overlap_ratio(frags[j].points, frags[i].points, t, OVERLAP_RADIUS)
