@@ -71,7 +71,7 @@ def test_register_runs_end_to_end_and_is_deterministic(tmp_path: Path, tiny_mode
     np.testing.assert_array_equal(a.transform, b.transform)
     assert a.transform.shape == (4, 4) and np.allclose(a.transform[3], [0, 0, 0, 1])
     assert a.correspondences.shape[1] == 2 and len(a.source_points) <= 500
-    assert set(a.timings) >= {"features", "matching", "ransac", "total"}
+    assert set(a.timings) >= {"features", "matching", "sc2", "total"}  # the default estimator
     model.save(tmp_path / "m")
     c = lr.register(room, room + 0.01, model=str(tmp_path / "m"), voxel_size=0.08, num_points=500)
     np.testing.assert_array_equal(c.transform, a.transform)

@@ -156,6 +156,7 @@ def register_command(args: argparse.Namespace) -> int:
         device=args.device,
         seed=args.seed,
         estimator=args.estimator,
+        mutual=args.mutual,
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -233,6 +234,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         benchmarks_dir=args.benchmarks_dir,
         split=args.split,
         estimator=args.estimator,
+        estimate_on=args.estimate_on,
         method=args.method,
         weights=args.weights,
         voxel_size=args.voxel_size,
@@ -330,8 +332,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--estimator",
         choices=("ransac", "sc2"),
-        default="ransac",
-        help="transform estimator: RANSAC or spatial compatibility (SC2-PCR style)",
+        default="sc2",
+        help="transform estimator: spatial compatibility (SC2-PCR style) or RANSAC",
+    )
+    p.add_argument(
+        "--mutual",
+        action="store_true",
+        help="estimate on mutual nearest features only (default: every nearest feature)",
     )
     p.add_argument("--device", default=None, help="torch device for the network (cpu, cuda)")
     p.add_argument("--seed", type=int, default=0)
@@ -360,7 +367,14 @@ def _parser() -> argparse.ArgumentParser:
         "--estimator",
         choices=("ransac", "sc2"),
         default="ransac",
-        help="transform estimator on the mutual correspondences",
+        help="transform estimator (RANSAC: the published protocols)",
+    )
+    p.add_argument(
+        "--estimate-on",
+        choices=("mutual", "all"),
+        default="mutual",
+        help="correspondences given to the estimator: mutual nearest features, or every "
+        "sampled source point's nearest target feature (SC2-PCR's input)",
     )
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument(

@@ -54,6 +54,7 @@ class EvalConfig:
     missing: str = "error"
     split: str | None = None  # dev-train | dev-val: the dev scene's fragments (devsplit.py)
     estimator: str = "ransac"  # ransac | sc2
+    estimate_on: str = "mutual"  # mutual | all: the correspondences the estimator gets
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -77,6 +78,8 @@ class EvalConfig:
         if not self.data_root:
             raise ValueError("data_root is required (or a dev split, which defaults it)")
         estimator(self.estimator)  # known name
+        if self.estimate_on not in ("mutual", "all"):
+            raise ValueError(f"estimate_on must be mutual or all, got {self.estimate_on!r}")
         if self.method not in ("lahnet", "fpfh"):
             raise ValueError(f"method must be lahnet or fpfh, got {self.method!r}")
         i, n = self.shard
@@ -228,17 +231,18 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
             tag = "mutual" if mutual else "nonmutual"
             res[f"ir_{tag}"] = float((d < cfg.tau1).mean()) if len(d) else 0.0
             res[f"corr_{tag}"] = len(corr)
+            if mutual == (cfg.estimate_on == "mutual"):
+                est_corr = corr
             if mutual:
-                mutual_corr = corr
                 if n == max(cfg.num_points):
                     res["residuals"] = d.astype(np.float32).tolist()
         est = np.eye(4)
         res["est_inliers"], res["est_fitness"] = 0, 0.0
-        if len(mutual_corr) >= 3:
+        if len(est_corr) >= 3:
             fn = estimator(cfg.estimator)
             kw = {"max_iterations": cfg.ransac_iterations, "seed": cfg.seed + pair.key}
             d = float(cfg.ransac_distance)
-            r = fn(sp, tp, mutual_corr, distance=d, **(kw if fn is ransac else {}))
+            r = fn(sp, tp, est_corr, distance=d, **(kw if fn is ransac else {}))
             est = r.transform
             # What a user sees of the estimate, to calibrate Registration.reliable on.
             res["est_inliers"], res["est_fitness"] = int(r.inliers.sum()), float(r.fitness)

@@ -232,17 +232,21 @@ def register(
     model: Any = "default",
     voxel_size: float | None = None,
     num_points: int = 5000,
-    mutual: bool = True,
+    mutual: bool = False,
     ransac: dict[str, Any] | None = None,
     refine: bool | dict[str, Any] = False,
     device: Any = None,
     seed: int = 0,
-    estimator: str = "ransac",
+    estimator: str = "sc2",
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
     ``voxel_size`` defaults to the one the model was trained at (2.5 cm if it does not say);
-    ``estimator`` is ``"ransac"`` or ``"sc2"`` (spatial compatibility, :func:`sc2`);
+    ``estimator`` is ``"sc2"`` (spatial compatibility, :func:`sc2`, the default) or
+    ``"ransac"``; the correspondences are every sampled source voxel's nearest target
+    feature, or only mutual nearest neighbours with ``mutual=True`` (the default pair,
+    non-mutual + sc2, registered the most dev-val pairs with both lahnet and FPFH features:
+    docs/estimation.md);
     ``ransac`` overrides :func:`estimate`'s estimator settings (distance defaults to 2 voxels);
     ``refine`` adds point-to-point ICP on the voxelised clouds; ``device`` runs the network
     there (``"cuda"`` when asked and available).
