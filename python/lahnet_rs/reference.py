@@ -195,10 +195,30 @@ def _seq_sum(x: npt.NDArray[np.float64]) -> float:
     return float(np.cumsum(x)[-1]) if len(x) else 0.0
 
 
-def _power(m: npt.NDArray[np.float64], iterations: int, zero: float) -> npt.NDArray[np.float64]:
+def _power(
+    m: npt.NDArray[np.float64], iterations: int, zero: float, blocked: bool = False
+) -> npt.NDArray[np.float64]:
+    """Power iteration. ``blocked`` sums each row in the order of the core's spectral score:
+    left to right within each 8 columns; a pairwise tree over the 8 sums of each 64 columns;
+    those word sums into 4 partial sums by word index mod 4, left to right; then
+    ``(p0 + p1) + (p2 + p3)``."""
     v = np.ones(len(m))
+
+    def word_sum(w: npt.NDArray[np.float64]) -> float:
+        w = np.concatenate([w, np.zeros(64 - len(w))])
+        b = [_seq_sum(w[k : k + 8]) for k in range(0, 64, 8)]
+        return ((b[0] + b[1]) + (b[2] + b[3])) + ((b[4] + b[5]) + (b[6] + b[7]))
+
+    def row_sum(x: npt.NDArray[np.float64]) -> float:
+        if not blocked:
+            return _seq_sum(x)
+        part = [0.0, 0.0, 0.0, 0.0]
+        for n, a in enumerate(range(0, len(x), 64)):
+            part[n % 4] += word_sum(x[a : a + 64])
+        return (part[0] + part[1]) + (part[2] + part[3])
+
     for _ in range(iterations):
-        w = np.array([_seq_sum(m[i] * v) if m[i].any() else 0.0 for i in range(len(m))])
+        w = np.array([row_sum(m[i] * v) if m[i].any() else 0.0 for i in range(len(m))])
         norm = np.sqrt(_seq_sum(w * w))
         if norm == 0:
             return np.full(len(m), zero)
@@ -242,7 +262,7 @@ def sc2(
     q = np.asarray(tgt, np.float32)[c_[:, 1]].astype(np.float64)
     k = len(p)
     c = sc2_compatibility(p, q, compat_distance)
-    score = _power(c.astype(np.float64), power_iterations, 0.0)
+    score = _power(c.astype(np.float64), power_iterations, 0.0, blocked=True)
     d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
     local_max = [not np.any((d2[i] < nms_radius**2) & (score > score[i])) for i in range(k)]
     seeds = sorted((i for i in range(k) if local_max[i]), key=lambda i: (-score[i], i))

@@ -142,55 +142,157 @@ fn edge_lengths(soa: &[Vec<f32>; 6], i: usize, j: usize) -> (f32, f32) {
     )
 }
 
-/// `C_ij = | |p_i - p_j| - |q_i - q_j| | < compat_distance` for `i != j`. Per row, the
-/// comparisons are computed 64 at a time into a flag buffer (a loop the compiler
-/// vectorises, square roots included), then packed into bits.
+/// `C_ij = | |p_i - p_j| - |q_i - q_j| | < compat_distance` for `i != j`. The matrix is
+/// symmetric, so row `i` computes only the words from its own diagonal block on (64 lengths
+/// at a time into a flag buffer: a loop the compiler vectorises, square roots included, with
+/// AVX2 where the CPU has it), and the blocks below the diagonal are 64 x 64 bit transposes.
 pub(crate) fn compatibility(pairs: &Pairs, compat_distance: f64) -> Compatibility {
     let k = pairs.len();
     let words = k.div_ceil(64);
     let thr = compat_distance as f32;
-    let [px, py, pz, qx, qy, qz] = &pairs.soa;
     let mut bits = vec![0u64; k * words];
     bits.par_chunks_mut(words.max(1))
         .enumerate()
         .for_each(|(i, row)| {
-            let (ax, ay, az, bx, by, bz) = (px[i], py[i], pz[i], qx[i], qy[i], qz[i]);
-            let mut flags = [0u8; 64];
-            for (w, word) in row.iter_mut().enumerate() {
-                let lo = w * 64;
-                let n = 64.min(k - lo);
-                let js = lo..lo + n;
-                let (cx, cy, cz) = (&px[js.clone()], &py[js.clone()], &pz[js.clone()]);
-                let (dx, dy, dz) = (&qx[js.clone()], &qy[js.clone()], &qz[js]);
-                for b in 0..n {
-                    let (sx, sy, sz) = (ax - cx[b], ay - cy[b], az - cz[b]);
-                    let (tx, ty, tz) = (bx - dx[b], by - dy[b], bz - dz[b]);
-                    let ds = (sx * sx + sy * sy + sz * sz).sqrt();
-                    let dt = (tx * tx + ty * ty + tz * tz).sqrt();
-                    flags[b] = ((ds - dt).abs() < thr) as u8;
-                }
-                *word = flags[..n]
-                    .iter()
-                    .enumerate()
-                    .fold(0u64, |x, (b, &f)| x | (f as u64) << b);
-            }
+            compat_row(pairs, thr, i, &mut row[i / 64..]);
             row[i / 64] &= !(1u64 << (i % 64));
         });
+    let c = Compatibility { k, words, bits };
+    let lower: Vec<[u64; 64]> = (0..words)
+        .into_par_iter()
+        .flat_map_iter(|bj| (0..bj).map(move |bi| (bi, bj)))
+        .map(|(bi, bj)| {
+            let mut block = [0u64; 64];
+            for (r, slot) in block.iter_mut().enumerate() {
+                let i = bi * 64 + r;
+                *slot = c.bits[i * words + bj]; // bi < bj: row i exists
+            }
+            transpose64(&mut block);
+            block
+        })
+        .collect();
+    let Compatibility { k, words, mut bits } = c;
+    let mut blocks = lower.iter();
+    for bj in 0..words {
+        for bi in 0..bj {
+            let block = blocks.next().expect("one block per (bi, bj)");
+            for (r, &v) in block.iter().enumerate() {
+                let i = bj * 64 + r;
+                if i < k {
+                    bits[i * words + bi] = v;
+                }
+            }
+        }
+    }
     Compatibility { k, words, bits }
 }
 
+/// Words `i / 64 ..` of row `i` (`row` starts at word `i / 64`).
+fn compat_row(pairs: &Pairs, thr: f32, i: usize, row: &mut [u64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { compat_row_avx2(pairs, thr, i, row) };
+        }
+    }
+    compat_row_generic(pairs, thr, i, row)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn compat_row_avx2(pairs: &Pairs, thr: f32, i: usize, row: &mut [u64]) {
+    compat_row_generic(pairs, thr, i, row)
+}
+
+#[inline(always)]
+fn compat_row_generic(pairs: &Pairs, thr: f32, i: usize, row: &mut [u64]) {
+    let k = pairs.len();
+    let [px, py, pz, qx, qy, qz] = &pairs.soa;
+    let (ax, ay, az, bx, by, bz) = (px[i], py[i], pz[i], qx[i], qy[i], qz[i]);
+    let first = i / 64;
+    let mut flags = [0u8; 64];
+    for (w, word) in row.iter_mut().enumerate() {
+        let lo = (first + w) * 64;
+        let n = 64.min(k - lo);
+        let js = lo..lo + n;
+        let (cx, cy, cz) = (&px[js.clone()], &py[js.clone()], &pz[js.clone()]);
+        let (dx, dy, dz) = (&qx[js.clone()], &qy[js.clone()], &qz[js]);
+        for b in 0..n {
+            let (sx, sy, sz) = (ax - cx[b], ay - cy[b], az - cz[b]);
+            let (tx, ty, tz) = (bx - dx[b], by - dy[b], bz - dz[b]);
+            let ds = (sx * sx + sy * sy + sz * sz).sqrt();
+            let dt = (tx * tx + ty * ty + tz * tz).sqrt();
+            flags[b] = ((ds - dt).abs() < thr) as u8;
+        }
+        *word = flags[..n]
+            .iter()
+            .enumerate()
+            .fold(0u64, |x, (b, &f)| x | (f as u64) << b);
+    }
+}
+
+/// In-place transpose of a 64 x 64 bit matrix (row `r` = word `r`, column `c` = bit `c`):
+/// swaps of ever smaller off-diagonal sub-blocks.
+fn transpose64(a: &mut [u64; 64]) {
+    let mut j = 32;
+    let mut m: u64 = 0x0000_0000_FFFF_FFFF;
+    while j != 0 {
+        let mut r = 0;
+        while r < 64 {
+            let t = ((a[r] >> j) ^ a[r + j]) & m;
+            a[r] ^= t << j;
+            a[r + j] ^= t;
+            r = (r + j + 1) & !j;
+        }
+        j >>= 1;
+        m ^= m << j;
+    }
+}
+
 /// Leading eigenvector of `C` (power iteration from the all-ones vector, unit norm).
+///
+/// A row sum reads the row byte by byte from a table of the 256 subset sums of each byte's
+/// eight entries of `v` (built per iteration, K/8 x 256 adds), so it costs K/8 lookups and
+/// no branch per set bit. The adds form short independent chains (latency, not the number
+/// of adds, bounded the simple loop) in an order fixed so that the numpy reference
+/// reproduces every bit: within a byte left to right over its set columns; within a
+/// 64-column word a pairwise tree over its 8 bytes; words `w` into partial sums by `w mod 4`,
+/// left to right; then `(p0 + p1) + (p2 + p3)`.
 pub(crate) fn spectral_score(c: &Compatibility, iterations: usize) -> Vec<f64> {
+    let bytes = c.words * 8;
     let mut v = vec![1.0f64; c.k];
+    let mut table = vec![0.0f64; bytes * 256];
     for _ in 0..iterations {
-        let w: Vec<f64> = (0..c.k)
-            .into_par_iter()
-            .map(|i| {
-                let mut acc = 0.0;
-                c.for_ones(i, |j| acc += v[j]);
-                acc
-            })
-            .collect();
+        table.par_chunks_mut(256).enumerate().for_each(|(b, t)| {
+            for mask in 1..256usize {
+                let top = (usize::BITS - 1 - mask.leading_zeros()) as usize;
+                let col = b * 8 + top;
+                let x = if col < v.len() { v[col] } else { 0.0 };
+                t[mask] = t[mask & !(1 << top)] + x;
+            }
+        });
+        // Tiles of 64 rows x 16 words: the 16 words' tables (256 KB) stay in cache while a
+        // tile's rows read them; the adds per row keep their order.
+        let mut w = vec![0.0f64; c.k];
+        w.par_chunks_mut(64).enumerate().for_each(|(rb, out)| {
+            let mut part = vec![[0.0f64; 4]; out.len()];
+            for w0 in (0..c.words).step_by(16) {
+                let tiles = w0..(w0 + 16).min(c.words);
+                for (r, p) in part.iter_mut().enumerate() {
+                    let row = c.row(rb * 64 + r);
+                    for w in tiles.clone() {
+                        let (word, t) = (row[w], &table[w * 2048..(w + 1) * 2048]);
+                        let b = |k: usize| t[k * 256 + ((word >> (8 * k)) & 0xff) as usize];
+                        p[w % 4] +=
+                            ((b(0) + b(1)) + (b(2) + b(3))) + ((b(4) + b(5)) + (b(6) + b(7)));
+                    }
+                }
+            }
+            for (o, p) in out.iter_mut().zip(&part) {
+                *o = (p[0] + p[1]) + (p[2] + p[3]);
+            }
+        });
         let norm = w.iter().fold(0.0, |acc, x| acc + x * x).sqrt();
         if norm == 0.0 {
             return vec![0.0; c.k];
@@ -447,6 +549,35 @@ mod tests {
     }
 
     #[test]
+    fn transpose64_equals_the_naive_transpose() {
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let a: [u64; 64] = std::array::from_fn(|_| rng.next_u64());
+        let mut t = a;
+        transpose64(&mut t);
+        for r in 0..64 {
+            for c in 0..64 {
+                assert_eq!(t[c] >> r & 1, a[r] >> c & 1, "({r}, {c})");
+            }
+        }
+    }
+
+    #[test]
+    fn compatibility_is_symmetric_and_equals_the_full_computation() {
+        for k in [63, 64, 65, 200, 513] {
+            let (src, tgt, corr, _) = scene(k, 0.5, k as u64);
+            let pairs = Pairs::new(&src, &tgt, &corr);
+            let c = compatibility(&pairs, 0.1);
+            for i in 0..k {
+                for j in 0..k {
+                    let (ds, dt) = edge_lengths(&pairs.soa, i, j);
+                    let want = i != j && (ds - dt).abs() < 0.1;
+                    assert_eq!(c.get(i, j), want, "k {k} ({i}, {j})");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn consensus_sets_start_with_their_seed() {
         let (src, tgt, corr, _) = scene(500, 0.8, 9);
         let out = sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();
@@ -520,6 +651,21 @@ mod timing {
                 }
             })
             .collect();
+        // LAHNET_SC2_DUMP: K x 6 little-endian f32 (source xyz, target xyz) of real matches.
+        let (src, tgt) = match std::env::var("LAHNET_SC2_DUMP") {
+            Ok(path) => {
+                let b = std::fs::read(path).unwrap();
+                let f: Vec<f32> = b
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                let s = f.chunks_exact(6).map(|r| [r[0], r[1], r[2]]).collect();
+                let t = f.chunks_exact(6).map(|r| [r[3], r[4], r[5]]).collect();
+                (s, t)
+            }
+            Err(_) => (src, tgt),
+        };
+        let k = src.len();
         let corr: Vec<[u32; 2]> = (0..k as u32).map(|i| [i, i]).collect();
         let pairs = Pairs::new(&src, &tgt, &corr);
         let t = std::time::Instant::now();
