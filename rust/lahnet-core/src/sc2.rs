@@ -554,9 +554,9 @@ mod tests {
         let a: [u64; 64] = std::array::from_fn(|_| rng.next_u64());
         let mut t = a;
         transpose64(&mut t);
-        for r in 0..64 {
-            for c in 0..64 {
-                assert_eq!(t[c] >> r & 1, a[r] >> c & 1, "({r}, {c})");
+        for (r, row) in a.iter().enumerate() {
+            for (c, col) in t.iter().enumerate() {
+                assert_eq!(col >> r & 1, row >> c & 1, "({r}, {c})");
             }
         }
     }
