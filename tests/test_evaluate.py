@@ -94,6 +94,42 @@ def test_resume_and_shards_give_the_same_summary(setup, tmp_path: Path) -> None:
     assert both["by_points"] == one["by_points"]
 
 
+def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> None:
+    """--estimate-on all gives the estimator every nearest feature (what register does);
+    the per-pair record holds the estimate's inliers; other settings in the same --out, or
+    retrained weights under the same path, are refused."""
+    bench, weights = setup
+    out = tmp_path / "all"
+    evaluate(cfg(bench, weights, out, estimator="sc2", estimate_on="all"), progress=False)
+    pairs = ThreeDMatchBenchmark(bench).pairs
+    for f in sorted((out / "pairs").glob("*.json")):
+        row = json.loads(f.read_text())
+        x = row["n"]["800"]
+        z = np.load(out / "features" / f"{row['key']}.npz")
+        sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
+        rng = np.random.default_rng([0, row["key"], 800])
+        si = rng.choice(len(sp), min(800, len(sp)), replace=False)
+        ti = rng.choice(len(tp), min(800, len(tp)), replace=False)
+        c = lr.mutual_matches(sf[si], tf[ti], mutual=False)
+        c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
+        r = lr.sc2(sp, tp, c, distance=0.16)
+        np.testing.assert_allclose(x["transform"], r.transform)
+        assert x["est_inliers"] == int(r.inliers.sum()) and x["corr_nonmutual"] == len(c)
+        assert pairs[row["key"]].i == row["i"]
+    with pytest.raises(ValueError, match="estimate_on"):
+        evaluate(cfg(bench, weights, out, estimator="sc2"), progress=False)
+    torch.manual_seed(1)
+    lr.LAHNet(**json.loads((Path(str(weights) + ".json")).read_text())["config"]).save(
+        tmp_path / "w2"
+    )
+    retrained = tmp_path / "w2"
+    evaluate(cfg(bench, retrained, tmp_path / "w"), progress=False)
+    torch.manual_seed(2)
+    lr.LAHNet(**json.loads((Path(str(retrained) + ".json")).read_text())["config"]).save(retrained)
+    with pytest.raises(ValueError, match="weights_digest"):
+        evaluate(cfg(bench, retrained, tmp_path / "w"), progress=False)
+
+
 def test_real_benchmark_files(bench_dir: Path, real_dir: Path, setup, tmp_path: Path) -> None:
     root = bench_dir.parent
     counts = {}
