@@ -4,8 +4,10 @@ inlier ratio), the share of failed pairs it flags and the share of good pairs it
 
     python3 scripts/calibrate_verdict.py OUT_DIR [OUT_DIR ...] [--points 5000]
 
-Prints the grid's best rows (most failures flagged with at most 10 % of good pairs
-flagged) and the rates of the thresholds the library ships (lahnet_rs.pipeline).
+Prints the grid's best rows (most failures flagged with at most 5 % of good pairs
+flagged) and the rates of the thresholds the library ships (lahnet_rs.pipeline) for the
+kind of correspondences the runs used (``--matching all|mutual``, evaluate's
+``--estimate-on``).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from lahnet_rs.pipeline import MIN_INLIER_RATIO, MIN_INLIERS
+from lahnet_rs.pipeline import VERDICT_THRESHOLDS
 
 
 def load(dirs: list[str], points: str) -> list[tuple[int, float, bool]]:
@@ -41,23 +43,30 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("dirs", nargs="+")
     p.add_argument("--points", default="5000")
+    p.add_argument(
+        "--matching",
+        choices=sorted(VERDICT_THRESHOLDS),
+        default="all",
+        help="the kind of correspondences the runs estimated on (--estimate-on)",
+    )
     args = p.parse_args()
     rows = load(args.dirs, args.points)
     n_bad = sum(not ok for *_, ok in rows)
     print(f"{len(rows)} pairs, {n_bad} failed, {len(rows) - n_bad} registered")
     grid = []
-    for k in (3, 5, 8, 10, 12, 15, 20, 25, 30, 40, 50):
-        for ratio in (0.0, 0.01, 0.02, 0.03, 0.05, 0.08, 0.1):
+    for k in (3, 5, 10, 15, 20, 30, 40, 50, 60, 80, 100, 150):
+        for ratio in (0.0, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05):
             caught, false_alarm = rates(rows, k, ratio)
             grid.append((caught, -false_alarm, k, ratio, false_alarm))
     grid.sort(reverse=True)
     print("| min inliers | min ratio | failed pairs flagged | good pairs flagged |")
     print("|---|---|---|---|")
-    for caught, _, k, ratio, fa in [g for g in grid if g[4] <= 0.10][:8]:
+    for caught, _, k, ratio, fa in [g for g in grid if g[4] <= 0.05][:10]:
         print(f"| {k} | {ratio:.2f} | {100 * caught:.1f} % | {100 * fa:.1f} % |")
-    caught, fa = rates(rows, MIN_INLIERS, MIN_INLIER_RATIO)
+    k, ratio = VERDICT_THRESHOLDS[args.matching]
+    caught, fa = rates(rows, k, ratio)
     print(
-        f"shipped thresholds (inliers >= {MIN_INLIERS}, ratio >= {MIN_INLIER_RATIO}): "
+        f"shipped thresholds, {args.matching} (inliers >= {k}, ratio >= {ratio}): "
         f"{100 * caught:.1f} % of failed pairs flagged, {100 * fa:.1f} % of good pairs flagged"
     )
     return 0

@@ -57,11 +57,13 @@ def icp(
     return IcpResult(m, fit, rmse, it)
 
 
-# The verdict's thresholds, calibrated on the dev-val pairs (scripts/calibrate_verdict.py,
-# docs/evaluation.md): an estimate with fewer inliers, or a smaller share of its
-# correspondences as inliers, is most often wrong.
-MIN_INLIERS = 10
-MIN_INLIER_RATIO = 0.02
+# The verdict's thresholds (minimum inliers, minimum share of the correspondences that are
+# inliers), calibrated on the 185 dev-val pairs (scripts/calibrate_verdict.py,
+# docs/evaluation.md), per kind of correspondences: every nearest feature ("all", what
+# register gives sc2 by default) or mutual nearest features ("mutual"). Below either, an
+# estimate is most often wrong.
+VERDICT_THRESHOLDS: dict[str, tuple[int, float]] = {"all": (50, 0.02), "mutual": (20, 0.05)}
+MIN_INLIERS, MIN_INLIER_RATIO = VERDICT_THRESHOLDS["all"]
 MIN_ICP_FITNESS = 0.05  # share of source points with a target point after ICP
 
 
@@ -77,6 +79,7 @@ class Registration:
     ransac: RansacResult
     icp: IcpResult | None = None
     timings: dict[str, float] = field(default_factory=dict)
+    matching: str = "all"  # the kind of correspondences: "all" or "mutual" (the verdict's)
 
     @property
     def fitness(self) -> float:
@@ -94,13 +97,14 @@ class Registration:
     def reasons(self) -> list[str]:
         """Why the estimate may be wrong (empty when it looks reliable)."""
         why = []
+        min_inliers, min_ratio = VERDICT_THRESHOLDS[self.matching]
         if not self.ransac.success:
             why.append("the estimator found no consensus")
-        if self.num_inliers < MIN_INLIERS:
-            why.append(f"too few inliers ({self.num_inliers} < {MIN_INLIERS})")
-        if self.inlier_ratio < MIN_INLIER_RATIO:
+        if self.num_inliers < min_inliers:
+            why.append(f"too few inliers ({self.num_inliers} < {min_inliers})")
+        if self.inlier_ratio < min_ratio:
             why.append(
-                f"low inlier ratio ({self.inlier_ratio:.3f} < {MIN_INLIER_RATIO} of "
+                f"low inlier ratio ({self.inlier_ratio:.3f} < {min_ratio} of "
                 f"{len(self.correspondences)} correspondences)"
             )
         if self.icp is not None and self.icp.fitness < MIN_ICP_FITNESS:
@@ -285,4 +289,5 @@ def register(
         reg.ransac,
         reg.icp,
         timings,
+        "mutual" if mutual else "all",
     )
