@@ -281,6 +281,9 @@ def _file_cases() -> Iterator[tuple[str, Callable[[], Any], bool]]:
         yield f"load_model.{fname}", (lambda p=base: lr.load_model(p)), True
     (tmp / "broken.json").write_text("{")
     yield "load_model.broken_json", (lambda: lr.load_model(tmp / "broken")), True
+    (tmp / "deep.json").write_text("[" * 100_000 + "]" * 100_000)  # RecursionError in json
+    (tmp / "deep.safetensors").write_bytes(b"")
+    yield "load_model.deep_json", (lambda: lr.load_model(tmp / "deep")), True
 
 
 def classify(thunk: Callable[[], Any], never: bool) -> tuple[str, str]:

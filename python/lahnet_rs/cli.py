@@ -1,4 +1,5 @@
-"""The ``lahnet`` command line."""
+"""lahnet: register 3D point clouds with learned LAHNet descriptors (demo, synth, register,
+evaluate, train)."""
 
 from __future__ import annotations
 

@@ -173,12 +173,14 @@ def load_config(path: str | Path) -> dict[str, Any]:
 
         try:
             d = yaml.safe_load(text)
+        except RecursionError:
+            raise ValueError(f"{path} is nested too deeply to be a config") from None
         except yaml.YAMLError as e:
             raise ValueError(f"{path} is not valid YAML: {e}") from None
     else:
         try:
             d = json.loads(text)
-        except json.JSONDecodeError as e:
+        except (json.JSONDecodeError, RecursionError) as e:
             raise ValueError(f"{path} is not valid JSON: {e}") from None
     if not isinstance(d, dict):
         raise ValueError(f"{path}: a training config must be a mapping")
@@ -256,6 +258,6 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
         try:
             d[key] = json.loads(value)
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, RecursionError):
             d[key] = value
     return TrainConfig.from_dict(d)

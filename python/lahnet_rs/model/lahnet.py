@@ -315,7 +315,7 @@ def load_model(path: str | Path, *, device: torch.device | str | None = None) ->
             raise ValueError(f"model file not found: {p}")
     try:
         meta = json.loads(cfg_path.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, RecursionError, UnicodeDecodeError) as e:
         raise ValueError(f"{cfg_path} is not valid JSON: {e}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{cfg_path} is not a lahnet model config (format {FORMAT!r})")
