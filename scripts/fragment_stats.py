@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import lahnet_rs as lr
-from lahnet_rs.data import synthetic
+from lahnet_rs.data import synth_indoor
 from lahnet_rs.data.benchmark_files import read_overlap_log
 from lahnet_rs.data.devsplit import DEV_SCENE, split_fragments
 
@@ -74,24 +74,13 @@ def real_set(root: Path, benchmarks: Path) -> tuple[list[np.ndarray], list[float
 
 
 def synthetic_set(pairs: int, seed: int, sized: bool) -> tuple[list[np.ndarray], list[float]]:
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            if not sized:  # before the size filter, the only condition: 2000 points at 1 cm
-                synthetic._realistic_size = lambda p: len(p) >= 2000  # type: ignore[assignment]
-            synthetic.synth_indoor(tmp, pairs, overlap=(0.1, 1.0), seed=seed)
-            files = sorted(Path(tmp).rglob("cloud_bin_*.ply"))
-            clouds = [lr.read_points(f) for f in files]
-            overlaps = [
-                ov
-                for log in Path(tmp).rglob("gt_overlap.log")
-                for ov in read_overlap_log(log).values()
-            ]
-    finally:
-        synthetic._realistic_size = _REALISTIC
+    with tempfile.TemporaryDirectory() as tmp:
+        synth_indoor(tmp, pairs, overlap=(0.1, 1.0), seed=seed, realistic_size=sized)
+        clouds = [lr.read_points(f) for f in sorted(Path(tmp).rglob("cloud_bin_*.ply"))]
+        overlaps = [
+            ov for log in Path(tmp).rglob("gt_overlap.log") for ov in read_overlap_log(log).values()
+        ]
     return clouds, overlaps
-
-
-_REALISTIC = synthetic._realistic_size
 
 
 def main() -> int:

@@ -14,6 +14,7 @@ import numpy as np
 from . import __version__
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
+from .ransac import ESTIMATORS
 from .threads import get_num_threads, set_num_threads
 
 
@@ -138,17 +139,19 @@ def synth(args: argparse.Namespace) -> int:
 
 
 def register_command(args: argparse.Namespace) -> int:
-    """Register SRC onto TGT with LAHNet features + RANSAC (+ ICP)."""
+    """Register SRC onto TGT with LAHNet features + sc2 or RANSAC (+ ICP)."""
     import json
 
+    from .io import read_points, write_points
     from .pipeline import register
 
     if args.plot:
         from .plots import _pyplot
 
         _pyplot()  # a missing matplotlib fails here, before the registration runs
+    source = read_points(args.source)  # read once: register and --save-transformed use it
     reg = register(
-        args.source,
+        source,
         args.target,
         model=args.weights,
         voxel_size=args.voxel_size,
@@ -162,11 +165,8 @@ def register_command(args: argparse.Namespace) -> int:
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
     if args.save_transformed:
-        from .io import read_points, write_points
-
-        src = read_points(args.source)
         t = reg.transform
-        write_points(args.save_transformed, (src @ t[:3, :3].T + t[:3, 3]).astype(np.float32))
+        write_points(args.save_transformed, (source @ t[:3, :3].T + t[:3, 3]).astype(np.float32))
     verdict = (
         "reliable" if reg.reliable else "UNRELIABLE: " + "; ".join(reg.reasons)
     ) + f" - {reg.num_inliers} inliers of {len(reg.correspondences)}, fitness {reg.fitness:.3f}"
@@ -332,7 +332,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--icp", action="store_true", help="refine with point-to-point ICP")
     p.add_argument(
         "--estimator",
-        choices=("ransac", "sc2"),
+        choices=ESTIMATORS,
         default="sc2",
         help="transform estimator: spatial compatibility (SC2-PCR style) or RANSAC",
     )
@@ -366,7 +366,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("lahnet", "fpfh"), default="lahnet")
     p.add_argument(
         "--estimator",
-        choices=("ransac", "sc2"),
+        choices=ESTIMATORS,
         default="ransac",
         help="transform estimator (RANSAC: the published protocols)",
     )

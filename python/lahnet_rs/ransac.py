@@ -135,8 +135,11 @@ def sc2(
     return Sc2Result(*out, seeds=seeds, consensus=[list(x) for x in sets], best=best)
 
 
+ESTIMATORS = ("ransac", "sc2")
+
+
 def estimator(name: str) -> Callable[..., RansacResult]:
-    """The estimator called ``name``: :func:`ransac` or :func:`sc2`."""
+    """The estimator called ``name`` (one of :data:`ESTIMATORS`): :func:`ransac` or :func:`sc2`."""
     if name == "ransac":
         return ransac
     if name == "sc2":

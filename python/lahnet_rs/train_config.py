@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ._validate import known_keys
+from ._validate import integer, known_keys
 from .data.devsplit import split_fragments
 
 
@@ -117,11 +117,7 @@ _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {  # (lo, hi, lo allowed)
 
 def _check_ranges(cfg: TrainConfig) -> None:
     for name, (lo, hi) in _INT_RANGES.items():
-        v = getattr(cfg, name)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise TypeError(f"training config {name} must be an integer, got {v!r}")
-        if not lo <= v <= hi:
-            raise ValueError(f"training config {name} must be in [{lo}, {hi}], got {v}")
+        integer(getattr(cfg, name), f"training config {name}", minimum=lo, maximum=hi)
     for name, (flo, fhi, closed) in _FLOAT_RANGES.items():
         v = getattr(cfg, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)):

@@ -204,10 +204,11 @@ MIN_BAND = 0.02  # narrowest overlap band accepted
 # voxels of 5 cm at least (3 940-6 194); a camera facing a near wall gave 0.6-0.9 m.
 MIN_EXTENT = 1.5  # m, longest side of the bounding box
 MIN_VOXELS_5CM = 2000
+MIN_GRID_POINTS = 2000  # the only size condition before the filter: points at the grid
 
 
 def _realistic_size(points: np.ndarray) -> bool:
-    if len(points) < MIN_VOXELS_5CM:
+    if len(points) < MIN_GRID_POINTS:
         return False
     extent = float((points.max(0) - points.min(0)).max())
     return extent >= MIN_EXTENT and len(voxel_downsample(points, 0.05)) >= MIN_VOXELS_5CM
@@ -231,13 +232,16 @@ def synth_indoor(
     noise: bool = True,
     world_frame: bool = False,
     progress: Callable[[int], None] | None = None,
+    realistic_size: bool = True,
 ) -> SynthReport:
     """Writes ``pairs`` fragment pairs with overlap in ``(lo, hi]`` as a 3DMatch-layout
     benchmark under ``out``. Deterministic for a seed.
 
     Fragments are in their first camera's frame, as 3DMatch's; ``world_frame=True`` writes
     them in the room's frame instead (every ground truth the identity): pairs that need no
-    rotation invariance, for quick learning checks."""
+    rotation invariance, for quick learning checks. ``realistic_size=False`` keeps fragments
+    smaller than real ones (only 2000 points at the grid are required), as the generator did
+    before the size filter."""
     lo, hi = (float(v) for v in overlap)
     if not 0 <= lo < hi <= 1:
         raise ValueError(f"overlap band must satisfy 0 <= lo < hi <= 1, got {overlap}")
@@ -273,7 +277,10 @@ def synth_indoor(
         views = _view_poses(rng, scene.free, fragments_per_scene)
         frags = [_fragment(shapes, v, cam, frames_per_fragment, grid, rng) for v in views]
         found = []
-        sized = [_realistic_size(f.points) for f in frags]
+        sized = [
+            _realistic_size(f.points) if realistic_size else len(f.points) >= MIN_GRID_POINTS
+            for f in frags
+        ]
         for i in range(len(frags)):
             for j in range(i + 1, len(frags)):
                 if not (sized[i] and sized[j]):

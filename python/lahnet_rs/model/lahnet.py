@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .._validate import as_device, known_keys
+from .._validate import as_device, integer, known_keys
 from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, SCHEMES, voxelize
 from .attention import GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
@@ -55,11 +55,7 @@ _BOOLS = (
 
 def _int_in(name: str, v: Any) -> int:
     lo, hi = _LIMITS[name]
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise TypeError(f"LAHNet config {name} must be an integer, got {v!r}")
-    if not lo <= v <= hi:
-        raise ValueError(f"LAHNet config {name} must be in [{lo}, {hi}], got {v}")
-    return int(v)
+    return integer(v, f"LAHNet config {name}", minimum=lo, maximum=hi)
 
 
 @dataclass

@@ -157,31 +157,21 @@ pub(crate) fn compatibility(pairs: &Pairs, compat_distance: f64) -> Compatibilit
             compat_row(pairs, thr, i, &mut row[i / 64..]);
             row[i / 64] &= !(1u64 << (i % 64));
         });
-    let c = Compatibility { k, words, bits };
+    // Block (bj, bi) below the diagonal is the transpose of block (bi, bj) above it.
     let lower: Vec<[u64; 64]> = (0..words)
         .into_par_iter()
         .flat_map_iter(|bj| (0..bj).map(move |bi| (bi, bj)))
         .map(|(bi, bj)| {
-            let mut block = [0u64; 64];
-            for (r, slot) in block.iter_mut().enumerate() {
-                let i = bi * 64 + r;
-                *slot = c.bits[i * words + bj]; // bi < bj: row i exists
-            }
+            // bi < bj, so all 64 rows of block bi exist.
+            let mut block: [u64; 64] = std::array::from_fn(|r| bits[(bi * 64 + r) * words + bj]);
             transpose64(&mut block);
             block
         })
         .collect();
-    let Compatibility { k, words, mut bits } = c;
-    let mut blocks = lower.iter();
-    for bj in 0..words {
-        for bi in 0..bj {
-            let block = blocks.next().expect("one block per (bi, bj)");
-            for (r, &v) in block.iter().enumerate() {
-                let i = bj * 64 + r;
-                if i < k {
-                    bits[i * words + bi] = v;
-                }
-            }
+    let pairs_below = (0..words).flat_map(|bj| (0..bj).map(move |bi| (bi, bj)));
+    for ((bi, bj), block) in pairs_below.zip(&lower) {
+        for (r, &v) in block.iter().enumerate().take(k.saturating_sub(bj * 64)) {
+            bits[(bj * 64 + r) * words + bi] = v;
         }
     }
     Compatibility { k, words, bits }
