@@ -98,3 +98,25 @@ def test_evaluate_split_and_settings_guard(dev_root, tmp_path):
         check_settings(cfg)
     with pytest.raises(ValueError, match="split"):
         EvalConfig(benchmark="KITTI", data_root=str(tmp_path), split="dev-val")
+
+
+def test_split_mixes_dev_train_with_other_folders(dev_root, tmp_path):
+    from lahnet_rs.data.synthetic import synth_indoor
+
+    synth_indoor(tmp_path / "syn", 2, seed=3)
+    other = tmp_path / "scans" / "other-scene"
+    other.mkdir(parents=True)
+    np.save(other / "cloud_bin_45.npy", np.zeros((10, 3), np.float32))
+    cfg = TrainConfig(
+        data=[str(dev_root), str(tmp_path / "syn")],
+        benchmarks_dir=str(GT),
+        split="dev-train",
+        self_supervised=[str(dev_root / DEV_SCENE), str(tmp_path / "scans")],
+    )
+    items = training_pairs(cfg)
+    files = []
+    for it in items:
+        files += [it.path] if hasattr(it, "path") else [it.source, it.target]
+    assert len(items) == 232 + 2 + 30 + 1  # the split keeps other scenes whole
+    assert not any(is_dev_val(f) for f in files)
+    assert any(f.parent.name.startswith("synth-3") for f in files)

@@ -1,4 +1,5 @@
-"""Sparse convolution against dense torch conv3d / conv_transpose3d on a small grid."""
+"""Sparse convolution against dense torch conv3d / conv_transpose3d on a small grid, for
+both implementations (the Rust CPU kernel and the torch gather-matmul-scatter path)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,16 @@ import torch
 import torch.nn.functional as F
 
 from lahnet_rs.model import collate_plans, geometry_plan, sparse_conv
+from lahnet_rs.model import sparse as sparse_mod
+from lahnet_rs.model.sparse import occupancy_conv
 
 D = 8
+
+
+@pytest.fixture(autouse=True, params=["rust", "torch"])
+def backend(request, monkeypatch):
+    monkeypatch.setattr(sparse_mod, "BACKEND", request.param)
+    return request.param
 
 
 def occupied(rng: np.random.Generator, p: float = 0.3) -> np.ndarray:
@@ -46,7 +55,7 @@ def check_grads(out_s, out_d, inputs_s, inputs_d, rng):
 def test_stride1_matches_conv3d(k: int) -> None:
     rng = np.random.default_rng(k)
     coords = occupied(rng)
-    plan = geometry_plan(coords, levels=2, conv1_kernel=k, windows=())
+    plan = geometry_plan(coords, levels=2, conv1_kernel=k, windows=(), conv1_map=True)
     cin, cout = 3, 4
     x = torch.from_numpy(rng.standard_normal((len(coords), cin))).requires_grad_()
     w = torch.from_numpy(rng.standard_normal((cout, cin, k, k, k))).requires_grad_()
@@ -105,7 +114,10 @@ def test_gradcheck() -> None:
 def test_batched_maps_equal_per_cloud_maps() -> None:
     rng = np.random.default_rng(13)
     clouds = [occupied(rng), occupied(rng, 0.5)]
-    plans = [geometry_plan(c, levels=3, conv1_kernel=5, windows=((1, 16),)) for c in clouds]
+    plans = [
+        geometry_plan(c, levels=3, conv1_kernel=5, windows=((1, 16),), conv1_map=True)
+        for c in clouds
+    ]
     batch = collate_plans(plans)
     w = torch.from_numpy(rng.standard_normal((125, 2, 3)))
     w3 = torch.from_numpy(rng.standard_normal((27, 2, 3)))
@@ -138,3 +150,66 @@ def test_bad_input() -> None:
         geometry_plan(coords, conv1_kernel=4)
     with pytest.raises(ValueError, match="level"):
         geometry_plan(coords, levels=2, windows=((2, 16),))
+
+
+def test_backends_agree_on_a_real_sized_cloud(backend) -> None:
+    """float32, every map kind of a 4-level plan, forward and both gradients."""
+    rng = np.random.default_rng(15)
+    coords = np.unique(rng.integers(0, 40, (6000, 3)).astype(np.int32), axis=0)
+    plan = collate_plans(
+        [geometry_plan(coords, levels=3, conv1_kernel=7, windows=(), conv1_map=True)]
+    )
+    cases = [
+        (plan.conv1, 1, 16, False),
+        (plan.sub3[0], 16, 32, False),
+        (plan.down[0], 16, 32, False),
+        (plan.down[1], 64, 32, True),
+    ]
+    for kmap, cin, cout, tr in cases:
+        n = kmap.n_out if tr else kmap.n_in
+        x = torch.from_numpy(rng.standard_normal((n, cin)).astype(np.float32))
+        w = torch.from_numpy(rng.standard_normal((kmap.volume, cin, cout)).astype(np.float32))
+        res = {}
+        for b in ("torch", "rust"):
+            sparse_mod.BACKEND = b
+            xx, ww = x.clone().requires_grad_(), w.clone().requires_grad_()
+            out = sparse_conv(xx, ww, kmap, transpose=tr)
+            out.square().sum().backward()
+            res[b] = (out.detach(), xx.grad, ww.grad)
+        for a, b in zip(res["torch"], res["rust"], strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-3)
+
+
+def test_rust_backend_refuses_what_it_cannot_run(backend) -> None:
+    if backend != "rust":
+        pytest.skip("the forced Rust backend only")
+    coords = occupied(np.random.default_rng(16))
+    plan = geometry_plan(coords, levels=2, conv1_kernel=3, windows=())
+    x = torch.zeros(len(coords), 2, dtype=torch.float16)
+    with pytest.raises(ValueError, match="float32/float64"):
+        sparse_conv(x, torch.zeros(27, 2, 2, dtype=torch.float16), plan.sub3[0])
+
+
+@pytest.mark.parametrize("k", [1, 3, 5, 7])
+def test_occupancy_conv_equals_the_conv_of_ones(k: int) -> None:
+    """The network's first layer: the mask path equals the pair-map conv of a constant
+    input, forward and weight gradient, batched over two clouds (float64)."""
+    rng = np.random.default_rng(20 + k)
+    clouds = [occupied(rng), occupied(rng, 0.5)]
+    plans = [geometry_plan(c, levels=2, conv1_kernel=k, windows=(), conv1_map=True) for c in clouds]
+    batch = collate_plans(plans)
+    w = torch.from_numpy(rng.standard_normal((k**3, 2, 5))).requires_grad_()
+    ones = torch.ones(batch.conv1.n_in, 2, dtype=torch.float64)
+    want = sparse_conv(ones, w, batch.conv1)
+    got = occupancy_conv(w, batch.occupancy)
+    torch.testing.assert_close(got, want, rtol=1e-12, atol=1e-12)
+    r = torch.from_numpy(rng.standard_normal(want.shape))
+    (gw_want,) = torch.autograd.grad((want * r).sum(), w)
+    (gw_got,) = torch.autograd.grad((got * r).sum(), w)
+    torch.testing.assert_close(gw_got, gw_want, rtol=1e-12, atol=1e-12)
+    # the plan's mask equals the map's occupancy, bit for bit
+    dense = batch.occupancy.dense(torch.float64)
+    occ = torch.zeros(batch.conv1.n_out, k**3, dtype=torch.float64)
+    kk = torch.repeat_interleave(torch.arange(k**3), torch.tensor(np.diff(batch.conv1.ptr)))
+    occ[batch.conv1.output, kk] = 1
+    assert torch.equal(dense, occ)

@@ -33,7 +33,7 @@ from ._progress import progress_bar
 from ._validate import as_device
 from .correspond import mutual_matches
 from .data.collate import PairDataset, PairSample, collate_pairs
-from .data.devsplit import fragment_id, guard_training, split_fragments
+from .data.devsplit import DEV_SCENE, fragment_id, guard_training, split_fragments
 from .data.selfsup import ScanCrop, scan_crops
 from .data.threedmatch import ThreeDMatchBenchmark
 from .data.training import TrainingPair, benchmark_pairs, fcgf_pairs
@@ -75,13 +75,17 @@ def training_pairs(cfg: TrainConfig) -> list[TrainingPair | ScanCrop]:
         elif cfg.data_format == "kitti":
             pairs += kitti_training_pairs(d, cfg.kitti_train)
         else:
+            split = cfg.split if _holds_dev_scene(Path(d)) else None
             for name in cfg.train_benchmarks or [cfg.benchmark]:
-                bench = ThreeDMatchBenchmark(d, name, cfg.benchmarks_dir, split=cfg.split)
+                # a folder with its own ground truth (``lahnet synth`` output) uses it, so
+                # real and synthetic folders mix in one run
+                gt_dir = None if (Path(d) / name).is_dir() else cfg.benchmarks_dir
+                bench = ThreeDMatchBenchmark(d, name, gt_dir, split=split)
                 pairs += benchmark_pairs(bench)
     for d in cfg.self_supervised:
         crops = scan_crops(d, overlap=cfg.self_supervised_overlap)
         if keep is not None:
-            crops = [c for c in crops if fragment_id(c.path) in keep]
+            crops = [c for c in crops if not _in_dev_scene(c.path) or fragment_id(c.path) in keep]
         pairs += crops
     if not pairs:
         raise ValueError("no training data: give --data DIR and/or --self-supervised DIR")
@@ -89,6 +93,16 @@ def training_pairs(cfg: TrainConfig) -> list[TrainingPair | ScanCrop]:
         f for c in pairs for f in ([c.path] if isinstance(c, ScanCrop) else [c.source, c.target])
     )
     return pairs
+
+
+def _holds_dev_scene(root: Path) -> bool:
+    """The split filters the dev scene only: other scenes have no dev-val fragments."""
+    return (root / DEV_SCENE).is_dir() or any(root.glob(f"*_{DEV_SCENE}"))
+
+
+def _in_dev_scene(path: Path) -> bool:
+    name = Path(path).parent.name
+    return name == DEV_SCENE or name.endswith("_" + DEV_SCENE)
 
 
 def kitti_training_pairs(root: str, sequences: Sequence[int]) -> list[TrainingPair]:

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .plan import BatchPlan, KernelMap
+from .plan import BatchPlan, KernelMap, Occupancy
 from .sparse import SparseConv, batch_norm
 
 #: ``hook(level, features) -> features``, applied to an encoder stage's output.
@@ -45,6 +45,10 @@ class Stage(nn.Module):
 
     def forward(self, x: torch.Tensor, kmap: KernelMap, sub3: KernelMap) -> torch.Tensor:
         return self.block(self.norm(self.conv(x, kmap)), sub3)
+
+    def forward_ones(self, occ: Occupancy, sub3: KernelMap) -> torch.Tensor:
+        """The stage on an all-ones input (the network's first), from the occupancy mask."""
+        return self.block(self.norm(self.conv.forward_ones(occ)), sub3)
 
 
 class ResUNet(nn.Module):
@@ -85,15 +89,14 @@ class ResUNet(nn.Module):
         self.final = nn.Linear(t[0], out_channels)
 
     def forward(self, plan: BatchPlan, hook: Hook | None = None) -> torch.Tensor:
-        n0 = plan.ptr[0][-1]
-        dtype = self.final.weight.dtype
-        x = torch.ones(
-            n0, self.enc[0].conv.weight.shape[1], device=plan.coords[0].device, dtype=dtype
-        )
-        skips = []
+        # FCGF's input features are ones: the first stage needs only the occupancy mask.
+        x = plan.occupancy.bits
+        skips: list[torch.Tensor] = []
         for level, stage in enumerate(self.enc):
-            kmap = plan.conv1 if level == 0 else plan.down[level - 1]
-            s = stage(x, kmap, plan.sub3[level])
+            if level == 0:
+                s = stage.forward_ones(plan.occupancy, plan.sub3[0])
+            else:
+                s = stage(x, plan.down[level - 1], plan.sub3[level])
             if hook is not None:
                 s = hook(level, s)
             skips.append(s)

@@ -9,7 +9,7 @@ index by the cloud's start at its level, so the network runs on all clouds at on
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,6 +37,8 @@ class KernelMap:
     n_out: int
     #: A stride-1 map: its centre offset pairs every voxel with itself, in order.
     submanifold: bool = False
+    #: Derived forms of the map (e.g. the Rust sparse convolution's), built on first use.
+    cache: dict[str, Any] = field(default_factory=dict, init=False, compare=False, repr=False)
 
     @staticmethod
     def from_native(d: dict[str, Any], submanifold: bool) -> KernelMap:
@@ -71,7 +73,10 @@ class GeometryPlan:
         coords: per level ``l``, (N_l, 3) int32 voxel coordinates at stride ``2**l``
             (level 0 in input order, coarser levels sorted).
         parents: per level ``l < L-1``, (N_l,) int64 index of the level ``l+1`` parent.
-        conv1: the first convolution's map at level 0.
+        occupancy: (N_0, ceil(k^3 / 64)) int64 words, the first convolution's neighbourhood
+            mask at level 0 (bit ``k`` set when offset ``k`` is a voxel): all a convolution of
+            the network's constant input needs.
+        conv1: the first convolution's pair map at level 0, when built (``conv1_map=True``).
         sub3: per level, the 3x3x3 stride-1 map.
         down: per level ``l < L-1``, the stride-2 map from level ``l`` to ``l+1``.
         windows: ``(level, size) -> (W, size)`` int64 window index, -1 padded.
@@ -79,10 +84,12 @@ class GeometryPlan:
 
     coords: list[npt.NDArray[np.int32]]
     parents: list[I64]
-    conv1: KernelMap
+    occupancy: I64
+    conv1: KernelMap | None
     sub3: list[KernelMap]
     down: list[KernelMap]
     windows: dict[tuple[int, int], I64]
+    conv1_kernel: int = 7
 
     @property
     def num_levels(self) -> int:
@@ -108,8 +115,11 @@ def geometry_plan(
     bins: int = 64,
     rounds: int = 4,
     seed: int = 0,
+    conv1_map: bool = False,
 ) -> GeometryPlan:
-    """Builds the plan of one cloud from its unique integer voxel coordinates (N, 3)."""
+    """Builds the plan of one cloud from its unique integer voxel coordinates (N, 3).
+    ``conv1_map`` also builds the first convolution's pair map (for a general input; the
+    network's constant input needs only the occupancy mask)."""
     arr = np.asarray(coords)
     if not np.issubdtype(arr.dtype, np.integer):
         raise TypeError(f"voxel coordinates must be integers, got dtype {arr.dtype}")
@@ -124,6 +134,7 @@ def geometry_plan(
         np.ascontiguousarray(arr, dtype=np.int32),
         integer(levels, "levels", minimum=1, maximum=8),
         integer(conv1_kernel, "conv1_kernel", minimum=1, maximum=15),
+        bool(conv1_map),
         specs,
         scheme,
         integer(bins, "bins", minimum=2, maximum=MAX_BINS),
@@ -133,11 +144,31 @@ def geometry_plan(
     return GeometryPlan(
         coords=list(d["coords"]),
         parents=list(d["parents"]),
-        conv1=KernelMap.from_native(d["conv1"], True),
+        occupancy=d["occupancy"],
+        conv1=None if d["conv1"] is None else KernelMap.from_native(d["conv1"], True),
         sub3=[KernelMap.from_native(m, True) for m in d["sub3"]],
         down=[KernelMap.from_native(m, False) for m in d["down"]],
         windows={(int(w["level"]), int(w["size"])): w["index"] for w in d["windows"]},
+        conv1_kernel=conv1_kernel,
     )
+
+
+@dataclass(frozen=True)
+class Occupancy:
+    """A batch's level-0 occupancy masks: ``bits`` (N, ceil(k^3/64)) int64 on the device."""
+
+    bits: torch.Tensor
+    kernel_size: int
+
+    @property
+    def volume(self) -> int:
+        return self.kernel_size**3
+
+    def dense(self, dtype: torch.dtype) -> torch.Tensor:
+        """(N, k^3) 0/1 matrix (the torch path; bits past the last offset dropped)."""
+        shifts = torch.arange(64, device=self.bits.device)
+        unpacked = (self.bits.unsqueeze(-1) >> shifts) & 1
+        return unpacked.reshape(len(self.bits), -1)[:, : self.volume].to(dtype)
 
 
 @dataclass(frozen=True)
@@ -166,7 +197,8 @@ class BatchPlan:
     coords: list[torch.Tensor]
     batch: list[torch.Tensor]
     ptr: list[tuple[int, ...]]
-    conv1: KernelMap
+    occupancy: Occupancy
+    conv1: KernelMap | None
     sub3: list[KernelMap]
     down: list[KernelMap]
     windows: dict[tuple[int, int], BatchWindows]
@@ -186,20 +218,20 @@ def _cat_maps(
 ) -> KernelMap:
     if len(maps) == 1:
         return maps[0].to(device)
-    # Every pair tagged with its offset, clouds in order, then one stable sort by offset:
-    # within an offset the pairs stay grouped by cloud and ordered by output, as per cloud.
-    k = maps[0].volume
-    offset = np.concatenate([np.repeat(np.arange(k), np.diff(m.ptr)) for m in maps])
-    order = np.argsort(offset, kind="stable")
-    cat_in = np.concatenate([m.input + in_ptr[b] for b, m in enumerate(maps)])[order]
-    cat_out = np.concatenate([m.output + out_ptr[b] for b, m in enumerate(maps)])[order]
-    counts = np.bincount(offset, minlength=k)
-    ptr = [0, *np.cumsum(counts).tolist()]
+    # Offset k holds every cloud's pairs of k in cloud order (so outputs stay sorted within
+    # an offset, as per cloud): a parallel copy in Rust, no sort.
+    cat_in, cat_out, ptr = _native.cat_kernel_maps(
+        [m.input for m in maps],
+        [m.output for m in maps],
+        [np.asarray(m.ptr, np.int64) for m in maps],
+        [int(v) for v in in_ptr[:-1]],
+        [int(v) for v in out_ptr[:-1]],
+    )
     return KernelMap(
         kernel_size=maps[0].kernel_size,
         input=torch.from_numpy(cat_in).to(device),
         output=torch.from_numpy(cat_out).to(device),
-        ptr=tuple(ptr),
+        ptr=tuple(ptr.tolist()),
         n_in=int(in_ptr[-1]),
         n_out=int(out_ptr[-1]),
         submanifold=maps[0].submanifold,
@@ -218,8 +250,14 @@ def collate_plans(
         raise ValueError("collate_plans needs at least one plan")
     dev = as_device(device)
     levels = plans[0].num_levels
-    if any(p.num_levels != levels or p.windows.keys() != plans[0].windows.keys() for p in plans):
-        raise ValueError("plans to batch must have the same levels and window specs")
+    first = plans[0]
+    if any(
+        p.num_levels != levels
+        or p.windows.keys() != first.windows.keys()
+        or p.conv1_kernel != first.conv1_kernel
+        for p in plans
+    ):
+        raise ValueError("plans to batch must have the same levels, conv1 kernel and windows")
     ptr = [_offsets([len(p.coords[lv]) for p in plans]) for lv in range(levels)]
     coords = [
         torch.from_numpy(np.concatenate([p.coords[lv] for p in plans])).to(dev, torch.float32)
@@ -251,7 +289,13 @@ def collate_plans(
         coords=coords,
         batch=batch,
         ptr=ptr,
-        conv1=_cat_maps([p.conv1 for p in plans], ptr[0], ptr[0], dev),
+        occupancy=Occupancy(
+            torch.from_numpy(np.concatenate([p.occupancy for p in plans])).to(dev),
+            plans[0].conv1_kernel,
+        ),
+        conv1=None
+        if any(p.conv1 is None for p in plans)
+        else _cat_maps([p.conv1 for p in plans], ptr[0], ptr[0], dev),
         sub3=sub3,
         down=down,
         windows=windows,

@@ -1,8 +1,13 @@
-"""Sparse convolution on torch primitives: gather -> matmul -> scatter-add over kernel maps
-built by the Rust core (DESIGN.md §4.4).
+"""Sparse convolution over kernel maps built by the Rust core (DESIGN.md §4.4).
 
-A custom autograd Function keeps only the inputs for backward (plain autograd over the
-same ops would keep every offset's gathered rows: twice the peak memory). Weights are
+Two implementations of one definition (``out[o] = Σ x[i] · weight[k]`` over the map's
+pairs): on CPU float32/float64 tensors the Rust kernel (``lahnet_core::spconv``), which
+sums each output row in place from pairs grouped by row (no scatter, no gathered copies);
+elsewhere (CUDA, autocast dtypes) torch primitives, gather -> matmul -> scatter-add per
+offset. ``BACKEND`` (or ``LAHNET_SPARSE=torch|rust``) forces one; tests hold them equal.
+
+Both autograd Functions keep only the inputs for backward (plain autograd over the torch
+ops would keep every offset's gathered rows: twice the peak memory). Weights are
 ``(K, C_in, C_out)``, slot ``k`` the kernel offset of a dense ``(k, k, k)`` weight, so
 ``weight[k] == dense_conv3d_weight[:, :, dx, dy, dz].T``.
 """
@@ -10,12 +15,19 @@ same ops would keep every offset's gathered rows: twice the peak memory). Weight
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
-from .plan import KernelMap
+from .. import _native
+from .plan import KernelMap, Occupancy
+
+#: "auto": Rust on CPU float32/float64, torch otherwise; "torch" or "rust" forces one.
+BACKEND = os.environ.get("LAHNET_SPARSE", "auto")
+_RUST_DTYPES = (torch.float32, torch.float64)
 
 
 class _SparseConv(torch.autograd.Function):
@@ -69,6 +81,65 @@ class _SparseConv(torch.autograd.Function):
         return gx, gw, None, None, None, None, None
 
 
+class _RustSparseConv(torch.autograd.Function):
+    @staticmethod
+    def forward(
+        ctx: Any, feats: torch.Tensor, weight: torch.Tensor, cmap: Any, transpose: bool
+    ) -> torch.Tensor:
+        ctx.save_for_backward(feats, weight)
+        ctx.cmap, ctx.transpose = cmap, transpose
+        # A transposed conv's rows are the map's (fine) inputs.
+        out = _native.conv_apply(_np(feats), _np(weight), cmap, by_input=transpose)
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        feats, weight = ctx.saved_tensors
+        g = _np(grad)
+        gx = gw = None
+        if ctx.needs_input_grad[0]:  # the same kernel, rows and weights transposed
+            wt = _np(weight.transpose(1, 2))
+            gx = torch.from_numpy(_native.conv_apply(g, wt, ctx.cmap, by_input=not ctx.transpose))
+        if ctx.needs_input_grad[1]:
+            gw = torch.from_numpy(
+                _native.conv_weight_grad(_np(feats), g, ctx.cmap, transposed=ctx.transpose)
+            )
+        return gx, gw, None, None
+
+
+def _np(t: torch.Tensor) -> Any:
+    return t.detach().contiguous().numpy()
+
+
+def _native_map(kmap: KernelMap) -> Any:
+    """The map's Rust form, built once per map (kept in the map's cache)."""
+    cmap = kmap.cache.get("native")
+    if cmap is None:
+        cmap = _native.conv_map(
+            _np(kmap.input) if isinstance(kmap.input, torch.Tensor) else kmap.input,
+            _np(kmap.output) if isinstance(kmap.output, torch.Tensor) else kmap.output,
+            torch.tensor(kmap.ptr, dtype=torch.int64).numpy(),
+            kmap.n_in,
+            kmap.n_out,
+        )
+        kmap.cache["native"] = cmap
+    return cmap
+
+
+def _use_rust(feats: torch.Tensor, weight: torch.Tensor) -> bool:
+    if BACKEND == "torch":
+        return False
+    ok = (
+        feats.device.type == "cpu"
+        and feats.dtype in _RUST_DTYPES
+        and weight.dtype == feats.dtype
+        and not torch.is_autocast_enabled("cpu")
+    )
+    if BACKEND == "rust" and not ok:
+        raise ValueError("the Rust sparse convolution needs CPU float32/float64 tensors")
+    return ok
+
+
 def sparse_conv(
     feats: torch.Tensor, weight: torch.Tensor, kmap: KernelMap, *, transpose: bool = False
 ) -> torch.Tensor:
@@ -84,6 +155,8 @@ def sparse_conv(
         src, dst, n_in, n_out = kmap.input, kmap.output, kmap.n_in, kmap.n_out
     if feats.shape[0] != n_in:
         raise ValueError(f"features have {feats.shape[0]} rows, the map expects {n_in}")
+    if _use_rust(feats, weight):
+        return _RustSparseConv.apply(feats, weight, _native_map(kmap), transpose)
     identity = kmap.volume // 2 if kmap.submanifold and not transpose else -1
     kind = feats.device.type
     if torch.is_autocast_enabled(kind):
@@ -95,6 +168,36 @@ def sparse_conv(
                 feats.to(dt), weight.to(dt), src, dst, kmap.ptr, n_out, identity
             )
     return _SparseConv.apply(feats, weight, src, dst, kmap.ptr, n_out, identity)
+
+
+class _RustOccupancyConv(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, wsum: torch.Tensor, bits: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(bits)
+        ctx.volume = wsum.shape[0]
+        b = bits.contiguous().numpy().view(np.uint64)
+        return torch.from_numpy(_native.occupancy_conv(b, _np(wsum)))
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
+        (bits,) = ctx.saved_tensors
+        b = bits.contiguous().numpy().view(np.uint64)
+        return torch.from_numpy(_native.occupancy_grad(b, _np(grad), ctx.volume)), None
+
+
+def occupancy_conv(weight: torch.Tensor, occ: Occupancy) -> torch.Tensor:
+    """The convolution of an all-ones input along ``occ``: ``out[v] = Σ_{k occupied}
+    Σ_c weight[k, c]`` (FCGF's first layer sees constant features), from the occupancy
+    mask instead of one index pair per neighbour. Equals ``sparse_conv(ones, weight,
+    conv1_map)``."""
+    if weight.shape[0] != occ.volume:
+        raise ValueError(f"weight has {weight.shape[0]} offsets, the mask {occ.volume}")
+    wsum = weight.sum(1)  # (K, C_out): every input channel is 1
+    bits = occ.bits if occ.bits.device == weight.device else occ.bits.to(weight.device)
+    if _use_rust(wsum, wsum):
+        return _RustOccupancyConv.apply(wsum, bits)
+    dense = Occupancy(bits, occ.kernel_size).dense(wsum.dtype)
+    return dense @ wsum
 
 
 class SparseConv(nn.Module):
@@ -122,6 +225,13 @@ class SparseConv(nn.Module):
         if kmap.kernel_size != self.kernel_size:
             raise ValueError(f"a {self.kernel_size}-kernel conv got a {kmap.kernel_size} map")
         out = sparse_conv(x, self.weight, kmap, transpose=self.transpose)
+        return out + self.bias if self.bias is not None else out
+
+    def forward_ones(self, occ: Occupancy) -> torch.Tensor:
+        """This convolution of an all-ones input (see :func:`occupancy_conv`)."""
+        if occ.kernel_size != self.kernel_size:
+            raise ValueError(f"a {self.kernel_size}-kernel conv got a {occ.kernel_size} mask")
+        out = occupancy_conv(self.weight, occ)
         return out + self.bias if self.bias is not None else out
 
     def extra_repr(self) -> str:

@@ -238,6 +238,166 @@ pub fn downsample(fine: &[Coord]) -> (Vec<Coord>, Vec<u32>) {
     (coarse, parent)
 }
 
+/// 64-bit words per voxel of an occupancy mask of `kernel_size³` offsets.
+pub fn occupancy_words(kernel_size: usize) -> usize {
+    kernel_size.pow(3).div_ceil(64)
+}
+
+/// The neighbourhood occupancy of every voxel: bit `k` of voxel `v` (word `k / 64`) is set
+/// when `coords[v] + offset_k` is a voxel, offsets in weight-slot order. This is all a
+/// convolution of a constant input needs (FCGF's first layer: `Σ_k occupied W[k]`), in
+/// `⌈K/64⌉` words per voxel instead of one index pair per neighbour.
+///
+/// Built column-wise: voxels sorted by `(x, y, z)`; per voxel and per `(dx, dy)` one hash
+/// lookup of the column and a binary search for `z - r`, the `dz` run then read off in
+/// order (`dz` is the fastest-varying offset, so a column fills consecutive bits): `k²`
+/// lookups per voxel instead of `k³` probes.
+pub fn occupancy(coords: &[Coord], kernel_size: usize) -> Result<Vec<u64>> {
+    kernel_offsets(kernel_size)?; // checks the size
+    let n = coords.len();
+    if n >= EMPTY as usize {
+        return invalid(format!("too many voxels: {n}"));
+    }
+    if let Some(c) = coords
+        .iter()
+        .find(|c| c.iter().any(|x| x.abs() >= COORD_RANGE))
+    {
+        return invalid(format!(
+            "voxel coordinates must lie within ±2^29, got {c:?}"
+        ));
+    }
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.par_sort_unstable_by_key(|&i| coords[i as usize]);
+    if let Some(w) = order
+        .windows(2)
+        .find(|w| coords[w[0] as usize] == coords[w[1] as usize])
+    {
+        return invalid(format!(
+            "voxel coordinates must be unique: rows {} and {} are both {:?}",
+            w[0], w[1], coords[w[0] as usize]
+        ));
+    }
+    let zs: Vec<i32> = order.iter().map(|&i| coords[i as usize][2]).collect();
+    // Columns: (x, y) -> start in the sorted order; a column ends where the next starts.
+    let mut starts: Vec<u32> = Vec::new();
+    let mut heads: Vec<Coord> = Vec::new();
+    for (s, &i) in order.iter().enumerate() {
+        let c = coords[i as usize];
+        if heads.last().is_none_or(|h| h[0] != c[0] || h[1] != c[1]) {
+            heads.push([c[0], c[1], 0]);
+            starts.push(s as u32);
+        }
+    }
+    starts.push(n as u32);
+    let columns = CoordTable::new(&heads)?;
+    let k = kernel_size;
+    let r = (k / 2) as i32;
+    let words = occupancy_words(k);
+    let mut bits = vec![0u64; n * words];
+    bits.par_chunks_mut(words)
+        .zip(coords.par_iter())
+        .for_each(|(b, c)| {
+            for dx in -r..=r {
+                for dy in -r..=r {
+                    let Some(col) = columns.get(&[c[0] + dx, c[1] + dy, 0]) else {
+                        continue;
+                    };
+                    let (s, e) = (
+                        starts[col as usize] as usize,
+                        starts[col as usize + 1] as usize,
+                    );
+                    let run = &zs[s..e];
+                    let from = run.partition_point(|&z| z < c[2] - r);
+                    let base = (((dx + r) as usize * k) + (dy + r) as usize) * k;
+                    for &z in &run[from..] {
+                        if z > c[2] + r {
+                            break;
+                        }
+                        let slot = base + (z - c[2] + r) as usize;
+                        b[slot / 64] |= 1 << (slot % 64);
+                    }
+                }
+            }
+        });
+    Ok(bits)
+}
+
+/// One cloud's kernel map as int64 vectors (the binding's form): pairs grouped by offset.
+#[derive(Debug, Clone, Copy)]
+pub struct GroupedRef<'a> {
+    pub input: &'a [i64],
+    pub output: &'a [i64],
+    pub ptr: &'a [i64],
+}
+
+/// Concatenates per-cloud maps into one batched map: input indices shifted by `in_off[b]`,
+/// outputs by `out_off[b]`, offset `k` holding every cloud's pairs of `k` in cloud order
+/// (so within an offset, outputs stay sorted when each cloud's were). Returns
+/// `(input, output, ptr)`. Parallel over offsets; no sort.
+pub fn concat_grouped(
+    parts: &[GroupedRef<'_>],
+    in_off: &[i64],
+    out_off: &[i64],
+) -> Result<(Vec<i64>, Vec<i64>, Vec<i64>)> {
+    let Some(first) = parts.first() else {
+        return invalid("concat_grouped needs at least one map");
+    };
+    let k = first.ptr.len().saturating_sub(1);
+    if in_off.len() != parts.len() || out_off.len() != parts.len() {
+        return invalid("one input and one output offset per map");
+    }
+    for (b, m) in parts.iter().enumerate() {
+        let p = m.input.len();
+        let ok = m.ptr.len() == k + 1
+            && m.output.len() == p
+            && m.ptr[0] == 0
+            && m.ptr[k] == p as i64
+            && m.ptr.windows(2).all(|w| w[0] <= w[1]);
+        if k == 0 || !ok {
+            return invalid(format!(
+                "map {b}: ptr must rise from 0 to its pair count over {k} offsets, like map 0"
+            ));
+        }
+    }
+    let mut ptr = vec![0i64; k + 1];
+    for o in 0..k {
+        let n: i64 = parts.iter().map(|m| m.ptr[o + 1] - m.ptr[o]).sum();
+        ptr[o + 1] = ptr[o] + n;
+    }
+    let total = ptr[k] as usize;
+    let mut input = vec![0i64; total];
+    let mut output = vec![0i64; total];
+    let bounds: Vec<usize> = ptr.iter().map(|&v| v as usize).collect();
+    let ins = split_i64(&mut input, &bounds);
+    let outs = split_i64(&mut output, &bounds);
+    ins.into_par_iter()
+        .zip(outs.into_par_iter())
+        .enumerate()
+        .for_each(|(o, (di, dout))| {
+            let mut at = 0;
+            for (b, m) in parts.iter().enumerate() {
+                let (s, e) = (m.ptr[o] as usize, m.ptr[o + 1] as usize);
+                for q in s..e {
+                    di[at] = m.input[q] + in_off[b];
+                    dout[at] = m.output[q] + out_off[b];
+                    at += 1;
+                }
+            }
+        });
+    Ok((input, output, ptr))
+}
+
+fn split_i64<'a>(buf: &'a mut [i64], ptr: &[usize]) -> Vec<&'a mut [i64]> {
+    let mut parts = Vec::with_capacity(ptr.len() - 1);
+    let mut rest = buf;
+    for w in ptr.windows(2) {
+        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
+        parts.push(head);
+        rest = tail;
+    }
+    parts
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -328,6 +488,53 @@ mod tests {
         let a = one.install(|| submanifold(&c, &t, 5).unwrap());
         let b = four.install(|| submanifold(&c, &t, 5).unwrap());
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn occupancy_matches_the_kernel_map() {
+        for (ks, seed) in [(3, 1u64), (5, 2), (7, 3), (1, 4)] {
+            let c = cloud(3000, 24, seed);
+            let table = CoordTable::new(&c).unwrap();
+            let m = submanifold(&c, &table, ks).unwrap();
+            let bits = occupancy(&c, ks).unwrap();
+            let words = occupancy_words(ks);
+            let mut want = vec![0u64; c.len() * words];
+            for k in 0..m.volume() {
+                for p in m.ptr[k]..m.ptr[k + 1] {
+                    want[m.output[p] as usize * words + k / 64] |= 1 << (k % 64);
+                }
+            }
+            assert_eq!(bits, want, "kernel {ks}");
+        }
+        assert!(occupancy(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
+        assert!(occupancy(&[[0, 0, 1 << 29]], 3).is_err());
+        assert!(occupancy(&[[0, 0, 0]], 4).is_err());
+    }
+
+    #[test]
+    fn concat_keeps_offsets_grouped_and_clouds_in_order() {
+        let a = GroupedRef {
+            input: &[0, 1, 1],
+            output: &[0, 0, 1],
+            ptr: &[0, 2, 3],
+        };
+        let b = GroupedRef {
+            input: &[0, 0],
+            output: &[0, 1],
+            ptr: &[0, 0, 2],
+        };
+        let (i, o, p) = concat_grouped(&[a, b], &[0, 2], &[0, 2]).unwrap();
+        assert_eq!(p, vec![0, 2, 5]);
+        assert_eq!(i, vec![0, 1, 1, 2, 2]);
+        assert_eq!(o, vec![0, 0, 1, 2, 3]);
+        let bad = GroupedRef {
+            input: &[0],
+            output: &[0],
+            ptr: &[0, 1],
+        };
+        assert!(concat_grouped(&[a, bad], &[0, 2], &[0, 2]).is_err());
+        assert!(concat_grouped(&[a], &[0, 2], &[0]).is_err());
+        assert!(concat_grouped(&[], &[], &[]).is_err());
     }
 
     #[test]

@@ -25,6 +25,7 @@ pub mod sc2;
 pub mod se3;
 pub mod sfc;
 pub mod sort;
+pub mod spconv;
 pub mod voxel;
 pub mod windows;
 

@@ -4,11 +4,14 @@
 //! Level `l` holds the voxels at stride `2^l` (level 0 = the input voxels, in input order;
 //! coarser levels sorted, so they do not depend on the input order). Per level: a 3³
 //! stride-1 kernel map; between levels: the stride-2 kernel map (also used, reversed, by
-//! the transposed convolutions) and the parent index; at level 0 the first convolution's
-//! map (FCGF's `conv1`, kernel 7 indoors); and the LSH windows where transformers run.
+//! the transposed convolutions) and the parent index; at level 0 the occupancy mask of the
+//! first convolution (FCGF's `conv1`, kernel 7 indoors, on a constant input), optionally
+//! its pair map; and the LSH windows where transformers run.
 
 use crate::error::{invalid, Result};
-use crate::kernel_map::{downsample, strided, submanifold, Coord, CoordTable, KernelMap};
+use crate::kernel_map::{
+    downsample, occupancy, strided, submanifold, Coord, CoordTable, KernelMap,
+};
 use crate::windows::{check_window_size, partition, PartitionParams};
 use rayon::prelude::*;
 
@@ -26,6 +29,9 @@ pub struct WindowSpec {
 pub struct PlanParams {
     pub levels: usize,
     pub conv1_kernel: usize,
+    /// Also build the first convolution's pair map (not needed by the network, whose
+    /// first layer runs on the occupancy mask; kept for general convolutions and tests).
+    pub conv1_map: bool,
     pub windows: Vec<WindowSpec>,
     pub partition: PartitionParams,
 }
@@ -38,6 +44,7 @@ impl Default for PlanParams {
         Self {
             levels: 4,
             conv1_kernel: 7,
+            conv1_map: false,
             windows: vec![
                 WindowSpec {
                     level: 1,
@@ -64,8 +71,11 @@ pub struct Plan {
     pub coords: Vec<Vec<Coord>>,
     /// `parents[l][i]`: the level-`l+1` voxel containing level-`l` voxel `i`.
     pub parents: Vec<Vec<u32>>,
-    /// The first convolution (kernel `conv1_kernel`) at level 0.
-    pub conv1: KernelMap,
+    /// The first convolution (kernel `conv1_kernel`) at level 0, if asked for.
+    pub conv1: Option<KernelMap>,
+    /// Level 0's neighbourhood occupancy for `conv1_kernel` (see [`occupancy`]): row-major
+    /// `(N, ⌈k³/64⌉)` words.
+    pub occupancy: Vec<u64>,
     /// 3³ stride-1 maps, one per level.
     pub sub3: Vec<KernelMap>,
     /// Stride-2 kernel-3 maps from level `l` (input) to level `l+1` (output).
@@ -99,7 +109,12 @@ fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
 pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
     check(coords.as_slice(), params)?;
     let table0 = CoordTable::new(&coords)?;
-    let conv1 = submanifold(&coords, &table0, params.conv1_kernel)?;
+    let occ = occupancy(&coords, params.conv1_kernel)?;
+    let conv1 = if params.conv1_map {
+        Some(submanifold(&coords, &table0, params.conv1_kernel)?)
+    } else {
+        None
+    };
     let mut levels = vec![coords];
     let mut tables = vec![table0];
     let mut parents = Vec::new();
@@ -125,6 +140,7 @@ pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
         coords: levels,
         parents,
         conv1,
+        occupancy: occ,
         sub3,
         down,
         windows,
@@ -174,7 +190,8 @@ mod tests {
             // Every fine voxel reaches its parent through exactly one offset.
             assert!(p.down[l].num_pairs() >= p.coords[l].len());
         }
-        assert_eq!(p.conv1.kernel_size, 7);
+        assert!(p.conv1.is_none());
+        assert_eq!(p.occupancy.len(), p.coords[0].len() * 6);
         for w in &p.windows {
             let m = p.coords[w.spec.level].len();
             let mut seen: Vec<i64> = w.index.iter().copied().filter(|&i| i >= 0).collect();

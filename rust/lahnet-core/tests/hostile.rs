@@ -57,6 +57,7 @@ proptest! {
         let params = PlanParams {
             levels,
             conv1_kernel: kernel,
+            conv1_map: true,
             windows: vec![WindowSpec { level, size }],
             partition: PartitionParams { bins, rounds, scheme: Scheme::Paper, seed: 1 },
         };

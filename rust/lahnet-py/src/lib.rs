@@ -6,6 +6,7 @@ mod errors;
 mod estimation;
 mod geometry;
 mod plan;
+mod spconv;
 mod synth;
 mod threads;
 
@@ -50,7 +51,11 @@ mod _native {
         lsh_projections, lzf_decompress, partition, random_frame, schemes, voxel_downsample,
     };
     #[pymodule_export]
-    use super::plan::geometry_plan;
+    use super::plan::{cat_kernel_maps, geometry_plan};
+    #[pymodule_export]
+    use super::spconv::{
+        conv_apply, conv_map, conv_weight_grad, occupancy_conv, occupancy_grad, ConvMap,
+    };
     #[pymodule_export]
     use super::synth::raycast;
     #[pymodule_export]

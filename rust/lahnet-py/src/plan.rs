@@ -3,10 +3,10 @@
 
 use crate::convert::{mat, vec1};
 use crate::errors::run;
-use lahnet_core::kernel_map::{Coord, KernelMap};
+use lahnet_core::kernel_map::{concat_grouped, occupancy_words, Coord, GroupedRef, KernelMap};
 use lahnet_core::plan::{plan, Plan, PlanParams, WindowSpec};
 use lahnet_core::{PartitionParams, Scheme};
-use numpy::{PyReadonlyArray2, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -70,7 +70,8 @@ fn kernel_dict(py: Python<'_>, m: KernelOut) -> PyResult<Bound<'_, PyDict>> {
 struct PlanOut {
     coords: Vec<Vec<i32>>,
     parents: Vec<Vec<i64>>,
-    conv1: KernelOut,
+    conv1: Option<KernelOut>,
+    occupancy: Vec<i64>,
     sub3: Vec<KernelOut>,
     down: Vec<KernelOut>,
     windows: Vec<(usize, usize, Vec<i64>)>,
@@ -84,7 +85,9 @@ fn convert(p: Plan) -> PlanOut {
             .map(|c| c.iter().flatten().copied().collect())
             .collect(),
         parents: p.parents.iter().map(|v| widen(v)).collect(),
-        conv1: KernelOut::new(&p.conv1),
+        conv1: p.conv1.as_ref().map(KernelOut::new),
+        // numpy has the bits as int64 (torch shifts signed words; the bits are the same)
+        occupancy: p.occupancy.iter().map(|&w| w as i64).collect(),
         sub3: p.sub3.iter().map(KernelOut::new).collect(),
         down: p.down.iter().map(KernelOut::new).collect(),
         windows: p
@@ -103,6 +106,7 @@ pub fn geometry_plan<'py>(
     coords_arr: PyReadonlyArray2<'py, i32>,
     levels: usize,
     conv1_kernel: usize,
+    conv1_map: bool,
     windows: Vec<(usize, usize)>,
     scheme: &str,
     bins: usize,
@@ -116,6 +120,7 @@ pub fn geometry_plan<'py>(
     let params = PlanParams {
         levels,
         conv1_kernel,
+        conv1_map,
         windows: windows
             .into_iter()
             .map(|(level, size)| WindowSpec { level, size })
@@ -127,6 +132,7 @@ pub fn geometry_plan<'py>(
             seed,
         },
     };
+    let words = occupancy_words(conv1_kernel);
     let p = run(py, move || plan(c, &params).map(convert))?;
     let out = PyDict::new(py);
     let level_coords = PyList::empty(py);
@@ -139,7 +145,11 @@ pub fn geometry_plan<'py>(
         parents.append(vec1(py, v))?;
     }
     out.set_item("parents", parents)?;
-    out.set_item("conv1", kernel_dict(py, p.conv1)?)?;
+    match p.conv1 {
+        Some(m) => out.set_item("conv1", kernel_dict(py, m)?)?,
+        None => out.set_item("conv1", py.None())?,
+    }
+    out.set_item("occupancy", mat(py, p.occupancy, words)?)?;
     let sub3 = PyList::empty(py);
     for m in p.sub3 {
         sub3.append(kernel_dict(py, m)?)?;
@@ -160,4 +170,49 @@ pub fn geometry_plan<'py>(
     }
     out.set_item("windows", wins)?;
     Ok(out)
+}
+
+type CatOut<'py> = (
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<i64>>,
+    Bound<'py, PyArray1<i64>>,
+);
+
+/// Batches per-cloud kernel maps: `(input, output, ptr)` with indices shifted by each
+/// cloud's start (`in_off`, `out_off`); see `lahnet_core::kernel_map::concat_grouped`.
+#[pyfunction]
+pub fn cat_kernel_maps<'py>(
+    py: Python<'py>,
+    inputs: Vec<PyReadonlyArray1<'py, i64>>,
+    outputs: Vec<PyReadonlyArray1<'py, i64>>,
+    ptrs: Vec<PyReadonlyArray1<'py, i64>>,
+    in_off: Vec<i64>,
+    out_off: Vec<i64>,
+) -> PyResult<CatOut<'py>> {
+    if inputs.len() != outputs.len() || inputs.len() != ptrs.len() {
+        return Err(PyValueError::new_err(
+            "one input, output and ptr array per map",
+        ));
+    }
+    let owned = |v: &[PyReadonlyArray1<'py, i64>]| -> PyResult<Vec<Vec<i64>>> {
+        v.iter()
+            .map(|a| {
+                a.as_slice()
+                    .map(|s| s.to_vec())
+                    .map_err(|_| PyValueError::new_err("kernel map arrays must be contiguous"))
+            })
+            .collect()
+    };
+    let (ins, outs, ps) = (owned(&inputs)?, owned(&outputs)?, owned(&ptrs)?);
+    let (i, o, p) = run(py, move || {
+        let parts: Vec<GroupedRef<'_>> = (0..ins.len())
+            .map(|b| GroupedRef {
+                input: &ins[b],
+                output: &outs[b],
+                ptr: &ps[b],
+            })
+            .collect();
+        concat_grouped(&parts, &in_off, &out_off)
+    })?;
+    Ok((vec1(py, i), vec1(py, o), vec1(py, p)))
 }

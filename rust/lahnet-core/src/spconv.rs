@@ -1,0 +1,802 @@
+//! Sparse convolution on the CPU: blocked, output-stationary gather → GEMM → add.
+//!
+//! A kernel map lists (row, column) voxel pairs grouped by kernel offset: a convolution
+//! computes `out[row] += x[col] · W[k]` over them. Run per offset over the whole cloud (the
+//! torch path: gather, matmul, `index_add_`), the scatter dominates on a CPU. Here the
+//! output rows are cut into fixed blocks; a block finds its pairs of each offset by binary
+//! search (pairs are sorted by row within an offset) and accumulates them into its own
+//! cache-resident output rows: a direct FMA loop for narrow layers, a gathered GEMM
+//! (`matrixmultiply`) for wide ones. No atomics, no global scatter, no gathered copy of
+//! the cloud. The input gradient is the same kernel on the transposed pairs with the
+//! weights transposed per offset; the weight gradient is a GEMM per offset.
+//!
+//! Blocks are fixed in size and each is summed by one task in a fixed order (offsets
+//! ascending, pairs in order), so results do not depend on the number of threads.
+
+use crate::error::{invalid, Result};
+use rayon::prelude::*;
+
+/// Output rows per task.
+const ROW_BLOCK: usize = 512;
+/// Pairs per GEMM of the weight gradient.
+const GRAD_CHUNK: usize = 1024;
+/// Layers with `c_in * c_out` up to this run the direct FMA loop; wider ones a GEMM.
+const DIRECT_MAX: usize = 512;
+
+/// A kernel map's pairs grouped by offset (`ptr[k]..ptr[k+1]`), sorted by row within each
+/// offset; `rows` index the output side (`n_rows`), `cols` the input side (`n_cols`).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Pairs {
+    pub rows: Vec<u32>,
+    pub cols: Vec<u32>,
+    pub ptr: Vec<usize>,
+    pub n_rows: usize,
+    pub n_cols: usize,
+}
+
+impl Pairs {
+    /// Checks a map and sorts each offset's pairs by row where they are not already
+    /// (stable: ties keep their order).
+    pub fn new(
+        rows: Vec<u32>,
+        cols: Vec<u32>,
+        ptr: Vec<usize>,
+        n_rows: usize,
+        n_cols: usize,
+    ) -> Result<Self> {
+        let p = rows.len();
+        if cols.len() != p {
+            return invalid(format!(
+                "kernel map sides differ in length: {p} vs {}",
+                cols.len()
+            ));
+        }
+        if ptr.len() < 2 || ptr[0] != 0 || ptr[ptr.len() - 1] != p {
+            return invalid(format!(
+                "kernel map ptr must rise from 0 to the number of pairs ({p})"
+            ));
+        }
+        if ptr.windows(2).any(|w| w[0] > w[1]) {
+            return invalid("kernel map ptr must not decrease");
+        }
+        if n_rows >= u32::MAX as usize || n_cols >= u32::MAX as usize {
+            return invalid("at most 2^32 - 1 voxels per level");
+        }
+        if let Some(at) = rows.par_iter().position_any(|&r| r as usize >= n_rows) {
+            return invalid(format!(
+                "kernel map row {} at pair {at} is outside 0..{n_rows}",
+                rows[at]
+            ));
+        }
+        if let Some(at) = cols.par_iter().position_any(|&c| c as usize >= n_cols) {
+            return invalid(format!(
+                "kernel map column {} at pair {at} is outside 0..{n_cols}",
+                cols[at]
+            ));
+        }
+        let mut out = Self {
+            rows,
+            cols,
+            ptr,
+            n_rows,
+            n_cols,
+        };
+        out.sort_by_row();
+        Ok(out)
+    }
+
+    /// The same pairs with rows and columns swapped (the transposed convolution).
+    pub fn transposed(&self) -> Self {
+        let mut t = Self {
+            rows: self.cols.clone(),
+            cols: self.rows.clone(),
+            ptr: self.ptr.clone(),
+            n_rows: self.n_cols,
+            n_cols: self.n_rows,
+        };
+        t.sort_by_row();
+        t
+    }
+
+    pub fn volume(&self) -> usize {
+        self.ptr.len() - 1
+    }
+
+    fn sort_by_row(&mut self) {
+        let ptr = &self.ptr;
+        let mut rows = split(&mut self.rows, ptr);
+        let mut cols = split(&mut self.cols, ptr);
+        rows.par_iter_mut()
+            .zip(cols.par_iter_mut())
+            .for_each(|(r, c)| {
+                if r.windows(2).all(|w| w[0] <= w[1]) {
+                    return;
+                }
+                let mut idx: Vec<u32> = (0..r.len() as u32).collect();
+                idx.sort_by_key(|&i| r[i as usize]);
+                let (r2, c2): (Vec<u32>, Vec<u32>) =
+                    idx.iter().map(|&i| (r[i as usize], c[i as usize])).unzip();
+                r.copy_from_slice(&r2);
+                c.copy_from_slice(&c2);
+            });
+    }
+
+    /// The pairs of offset `k` with rows in `r0..r1`.
+    #[inline]
+    fn span(&self, k: usize, r0: usize, r1: usize) -> (usize, usize) {
+        let (s, e) = (self.ptr[k], self.ptr[k + 1]);
+        let seg = &self.rows[s..e];
+        let lo = seg.partition_point(|&r| (r as usize) < r0);
+        let hi = lo + seg[lo..].partition_point(|&r| (r as usize) < r1);
+        (s + lo, s + hi)
+    }
+}
+
+fn split<'a>(buf: &'a mut [u32], ptr: &[usize]) -> Vec<&'a mut [u32]> {
+    let mut parts = Vec::with_capacity(ptr.len() - 1);
+    let mut rest = buf;
+    for w in ptr.windows(2) {
+        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
+        parts.push(head);
+        rest = tail;
+    }
+    parts
+}
+
+/// The float types the kernels run on.
+pub trait Real: Copy + Send + Sync + PartialEq + std::ops::AddAssign + 'static {
+    const ZERO: Self;
+    const ONE: Self;
+    /// `self * a + b`, fused where the CPU has FMA.
+    fn fma(self, a: Self, b: Self) -> Self;
+    /// `C = A B + beta C` on strided row-major views (`matrixmultiply`).
+    ///
+    /// # Safety
+    /// The pointers and strides must describe valid, non-overlapping matrices.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: *const Self,
+        rsa: isize,
+        csa: isize,
+        b: *const Self,
+        rsb: isize,
+        csb: isize,
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+    );
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        self.mul_add(a, b)
+    }
+    unsafe fn gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: *const f32,
+        rsa: isize,
+        csa: isize,
+        b: *const f32,
+        rsb: isize,
+        csb: isize,
+        beta: f32,
+        c: *mut f32,
+        rsc: isize,
+    ) {
+        matrixmultiply::sgemm(m, k, n, 1.0, a, rsa, csa, b, rsb, csb, beta, c, rsc, 1)
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        self.mul_add(a, b)
+    }
+    unsafe fn gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        a: *const f64,
+        rsa: isize,
+        csa: isize,
+        b: *const f64,
+        rsb: isize,
+        csb: isize,
+        beta: f64,
+        c: *mut f64,
+        rsc: isize,
+    ) {
+        matrixmultiply::dgemm(m, k, n, 1.0, a, rsa, csa, b, rsb, csb, beta, c, rsc, 1)
+    }
+}
+
+fn check_sizes(x: usize, c_in: usize, n: usize, what: &str) -> Result<()> {
+    if c_in == 0 {
+        return invalid("channel counts must be positive");
+    }
+    if x != n * c_in {
+        return invalid(format!(
+            "{what} hold {x} values, expected {n} rows x {c_in} channels"
+        ));
+    }
+    Ok(())
+}
+
+/// `out[r] = Σ_{pairs (r, c) of offset k} x[c] · w[k]` for `x` (n_cols, c_in) and `w`
+/// (volume, c_in, c_out), row-major; returns (n_rows, c_out).
+pub fn conv<T: Real>(x: &[T], c_in: usize, w: &[T], c_out: usize, pairs: &Pairs) -> Result<Vec<T>> {
+    check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
+    check_sizes(w.len(), c_in * c_out.max(1), pairs.volume(), "weights")?;
+    if c_out == 0 {
+        return invalid("channel counts must be positive");
+    }
+    let mut out = vec![T::ZERO; pairs.n_rows * c_out];
+    let job = Conv {
+        x,
+        c_in,
+        w,
+        c_out,
+        pairs,
+    };
+    out.par_chunks_mut(ROW_BLOCK * c_out)
+        .enumerate()
+        .for_each(|(b, chunk)| job.block(b * ROW_BLOCK, chunk));
+    Ok(out)
+}
+
+struct Conv<'a, T> {
+    x: &'a [T],
+    c_in: usize,
+    w: &'a [T],
+    c_out: usize,
+    pairs: &'a Pairs,
+}
+
+impl<T: Real> Conv<'_, T> {
+    fn block(&self, r0: usize, out: &mut [T]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { self.block_avx2(r0, out) };
+        }
+        self.block_any(r0, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block_avx2(&self, r0: usize, out: &mut [T]) {
+        self.block_any(r0, out)
+    }
+
+    #[inline(always)]
+    fn block_any(&self, r0: usize, out: &mut [T]) {
+        let r1 = r0 + out.len() / self.c_out;
+        if self.c_in * self.c_out <= DIRECT_MAX {
+            match self.c_out {
+                8 => self.direct::<8>(r0, r1, out),
+                16 => self.direct::<16>(r0, r1, out),
+                32 => self.direct::<32>(r0, r1, out),
+                _ => self.direct_dyn(r0, r1, out),
+            }
+        } else {
+            self.gathered(r0, r1, out)
+        }
+    }
+
+    /// Per pair: the output row in registers, `W[k]` hot in L1 for the whole offset.
+    #[inline(always)]
+    fn direct<const N: usize>(&self, r0: usize, r1: usize, out: &mut [T]) {
+        let (c_in, p) = (self.c_in, self.pairs);
+        for k in 0..p.volume() {
+            let (lo, hi) = p.span(k, r0, r1);
+            let wk = &self.w[k * c_in * N..(k + 1) * c_in * N];
+            for q in lo..hi {
+                let r = p.rows[q] as usize - r0;
+                let j = p.cols[q] as usize;
+                let xr = &self.x[j * c_in..(j + 1) * c_in];
+                let dst: &mut [T; N] = (&mut out[r * N..(r + 1) * N]).try_into().expect("N");
+                let mut acc = *dst;
+                for (a, wr) in xr.iter().zip(wk.chunks_exact(N)) {
+                    for o in 0..N {
+                        acc[o] = wr[o].fma(*a, acc[o]);
+                    }
+                }
+                *dst = acc;
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn direct_dyn(&self, r0: usize, r1: usize, out: &mut [T]) {
+        let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
+        for k in 0..p.volume() {
+            let (lo, hi) = p.span(k, r0, r1);
+            let wk = &self.w[k * c_in * c_out..(k + 1) * c_in * c_out];
+            for q in lo..hi {
+                let r = p.rows[q] as usize - r0;
+                let j = p.cols[q] as usize;
+                let xr = &self.x[j * c_in..(j + 1) * c_in];
+                let acc = &mut out[r * c_out..(r + 1) * c_out];
+                for (a, wr) in xr.iter().zip(wk.chunks_exact(c_out)) {
+                    for (o, wv) in acc.iter_mut().zip(wr) {
+                        *o = wv.fma(*a, *o);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Per offset: gather the block's input rows, one GEMM, add into the output rows.
+    fn gathered(&self, r0: usize, r1: usize, out: &mut [T]) {
+        let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
+        let mut xb: Vec<T> = Vec::new();
+        let mut yb: Vec<T> = Vec::new();
+        for k in 0..p.volume() {
+            let (lo, hi) = p.span(k, r0, r1);
+            let m = hi - lo;
+            if m == 0 {
+                continue;
+            }
+            xb.clear();
+            for &j in &p.cols[lo..hi] {
+                xb.extend_from_slice(&self.x[j as usize * c_in..(j as usize + 1) * c_in]);
+            }
+            yb.clear();
+            yb.resize(m * c_out, T::ZERO);
+            let wk = &self.w[k * c_in * c_out..(k + 1) * c_in * c_out];
+            // SAFETY: xb is m x c_in, wk c_in x c_out, yb m x c_out, all row-major and owned.
+            unsafe {
+                T::gemm(
+                    m,
+                    c_in,
+                    c_out,
+                    xb.as_ptr(),
+                    c_in as isize,
+                    1,
+                    wk.as_ptr(),
+                    c_out as isize,
+                    1,
+                    T::ZERO,
+                    yb.as_mut_ptr(),
+                    c_out as isize,
+                )
+            };
+            for (y, &r) in yb.chunks_exact(c_out).zip(&p.rows[lo..hi]) {
+                let r = r as usize - r0;
+                for (o, v) in out[r * c_out..(r + 1) * c_out].iter_mut().zip(y) {
+                    *o += *v;
+                }
+            }
+        }
+    }
+}
+
+/// The weight gradient `gw[k] = Σ_{pairs (r, c) of offset k} x[c]ᵀ · g[r]` for `x`
+/// (n_cols, c_in), `g` (n_rows, c_out); returns (volume, c_in, c_out). Parallel over
+/// offsets, each summed in pair order.
+pub fn weight_grad<T: Real>(
+    x: &[T],
+    c_in: usize,
+    g: &[T],
+    c_out: usize,
+    pairs: &Pairs,
+) -> Result<Vec<T>> {
+    check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
+    check_sizes(g.len(), c_out, pairs.n_rows, "gradients")?;
+    let mut out = vec![T::ZERO; pairs.volume() * c_in * c_out];
+    out.par_chunks_mut(c_in * c_out)
+        .enumerate()
+        .for_each(|(k, gw)| {
+            let job = Grad { x, c_in, g, c_out };
+            let (s, e) = (pairs.ptr[k], pairs.ptr[k + 1]);
+            job.offset(&pairs.cols[s..e], &pairs.rows[s..e], gw)
+        });
+    Ok(out)
+}
+
+struct Grad<'a, T> {
+    x: &'a [T],
+    c_in: usize,
+    g: &'a [T],
+    c_out: usize,
+}
+
+impl<T: Real> Grad<'_, T> {
+    fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { self.offset_avx2(cols, rows, gw) };
+        }
+        self.offset_any(cols, rows, gw)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn offset_avx2(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        self.offset_any(cols, rows, gw)
+    }
+
+    #[inline(always)]
+    fn offset_any(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        if self.c_in * self.c_out <= DIRECT_MAX {
+            self.rank1(cols, rows, gw)
+        } else {
+            self.gathered(cols, rows, gw)
+        }
+    }
+
+    /// Rank-1 updates: `gw` (c_in x c_out) stays in L1 for narrow layers.
+    #[inline(always)]
+    fn rank1(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        let (c_in, c_out) = (self.c_in, self.c_out);
+        for (&i, &o) in cols.iter().zip(rows) {
+            let xr = &self.x[i as usize * c_in..(i as usize + 1) * c_in];
+            let gr = &self.g[o as usize * c_out..(o as usize + 1) * c_out];
+            for (a, row) in xr.iter().zip(gw.chunks_exact_mut(c_out)) {
+                for (acc, gv) in row.iter_mut().zip(gr) {
+                    *acc = gv.fma(*a, *acc);
+                }
+            }
+        }
+    }
+
+    /// Chunks of pairs gathered, `gw += Xᵀ G` by GEMM.
+    fn gathered(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        let (c_in, c_out) = (self.c_in, self.c_out);
+        let mut xb: Vec<T> = Vec::with_capacity(GRAD_CHUNK * c_in);
+        let mut gb: Vec<T> = Vec::with_capacity(GRAD_CHUNK * c_out);
+        for (cc, rc) in cols.chunks(GRAD_CHUNK).zip(rows.chunks(GRAD_CHUNK)) {
+            xb.clear();
+            gb.clear();
+            for (&i, &o) in cc.iter().zip(rc) {
+                xb.extend_from_slice(&self.x[i as usize * c_in..(i as usize + 1) * c_in]);
+                gb.extend_from_slice(&self.g[o as usize * c_out..(o as usize + 1) * c_out]);
+            }
+            let m = cc.len();
+            // SAFETY: xb is m x c_in (read as its transpose), gb m x c_out, gw c_in x c_out.
+            unsafe {
+                T::gemm(
+                    c_in,
+                    m,
+                    c_out,
+                    xb.as_ptr(),
+                    1,
+                    c_in as isize,
+                    gb.as_ptr(),
+                    c_out as isize,
+                    1,
+                    T::ONE,
+                    gw.as_mut_ptr(),
+                    c_out as isize,
+                )
+            };
+        }
+    }
+}
+
+/// Voxels per task of the occupancy kernels (also the weight-gradient partial sums).
+const OCC_BLOCK: usize = 1024;
+
+fn check_occupancy(bits: &[u64], words: usize, volume: usize) -> Result<usize> {
+    if words == 0 || words != volume.div_ceil(64) || !bits.len().is_multiple_of(words) {
+        return invalid(format!(
+            "an occupancy mask of {volume} offsets has {} words per voxel, got {words} \
+             over {} words",
+            volume.div_ceil(64),
+            bits.len()
+        ));
+    }
+    let spare = words * 64 - volume;
+    if spare > 0 {
+        let high = !0u64 << (64 - spare);
+        if bits.par_chunks(words).any(|b| b[words - 1] & high != 0) {
+            return invalid(format!("occupancy bits beyond offset {volume} are set"));
+        }
+    }
+    Ok(bits.len() / words)
+}
+
+/// The convolution of a constant all-ones input from its occupancy mask: `out[v] =
+/// Σ_{k set in v} w[k]` for `w` (volume, c) — the weight already summed over input
+/// channels. Returns (n, c).
+pub fn occupancy_conv<T: Real>(bits: &[u64], words: usize, w: &[T], c: usize) -> Result<Vec<T>> {
+    if c == 0 || !w.len().is_multiple_of(c) {
+        return invalid("weights must be (volume, channels) with channels > 0");
+    }
+    let volume = w.len() / c;
+    let n = check_occupancy(bits, words, volume)?;
+    let mut out = vec![T::ZERO; n * c];
+    out.par_chunks_mut(OCC_BLOCK * c)
+        .zip(bits.par_chunks(OCC_BLOCK * words))
+        .for_each(|(o, b)| {
+            for (row, vb) in o.chunks_exact_mut(c).zip(b.chunks_exact(words)) {
+                for (wi, &word) in vb.iter().enumerate() {
+                    let mut m = word;
+                    while m != 0 {
+                        let k = wi * 64 + m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        for (acc, v) in row.iter_mut().zip(&w[k * c..(k + 1) * c]) {
+                            *acc += *v;
+                        }
+                    }
+                }
+            }
+        });
+    Ok(out)
+}
+
+/// The gradient of [`occupancy_conv`] with respect to its (channel-summed) weight:
+/// `gw[k] = Σ_{v with k set} g[v]`, (volume, c). Fixed blocks of voxels, partial sums
+/// added in block order.
+pub fn occupancy_grad<T: Real>(
+    bits: &[u64],
+    words: usize,
+    g: &[T],
+    c: usize,
+    volume: usize,
+) -> Result<Vec<T>> {
+    let n = check_occupancy(bits, words, volume)?;
+    if c == 0 || g.len() != n * c {
+        return invalid(format!(
+            "gradients must be ({n}, channels > 0), got {} values",
+            g.len()
+        ));
+    }
+    let parts: Vec<Vec<T>> = g
+        .par_chunks(OCC_BLOCK * c)
+        .zip(bits.par_chunks(OCC_BLOCK * words))
+        .map(|(gb, b)| {
+            let mut acc = vec![T::ZERO; volume * c];
+            for (row, vb) in gb.chunks_exact(c).zip(b.chunks_exact(words)) {
+                for (wi, &word) in vb.iter().enumerate() {
+                    let mut m = word;
+                    while m != 0 {
+                        let k = wi * 64 + m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        for (a, v) in acc[k * c..(k + 1) * c].iter_mut().zip(row) {
+                            *a += *v;
+                        }
+                    }
+                }
+            }
+            acc
+        })
+        .collect();
+    let mut out = vec![T::ZERO; volume * c];
+    for p in parts {
+        for (o, v) in out.iter_mut().zip(p) {
+            *o += v;
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::SplitMix64;
+
+    /// A random kernel map: `volume` offsets, pairs with unique (row, offset); rows sorted
+    /// within an offset unless `shuffle`.
+    fn random_pairs(
+        n_cols: usize,
+        n_rows: usize,
+        volume: usize,
+        seed: u64,
+        shuffle: bool,
+    ) -> Pairs {
+        let mut rng = SplitMix64::new(seed);
+        let (mut rows, mut cols, mut ptr) = (vec![], vec![], vec![0usize]);
+        for _ in 0..volume {
+            let start = rows.len();
+            for o in 0..n_rows {
+                if rng.next_u64().is_multiple_of(3) {
+                    cols.push((rng.next_u64() % n_cols as u64) as u32);
+                    rows.push(o as u32);
+                }
+            }
+            if shuffle {
+                for i in (start + 1..rows.len()).rev() {
+                    let j = start + (rng.next_u64() as usize % (i - start + 1));
+                    rows.swap(i, j);
+                    cols.swap(i, j);
+                }
+            }
+            ptr.push(rows.len());
+        }
+        Pairs::new(rows, cols, ptr, n_rows, n_cols).unwrap()
+    }
+
+    fn dense<T: Copy>(n: usize, seed: u64, f: impl Fn(f64) -> T) -> Vec<T> {
+        let mut rng = SplitMix64::new(seed);
+        (0..n)
+            .map(|_| f((rng.next_u64() % 2001) as f64 / 1000.0 - 1.0))
+            .collect()
+    }
+
+    /// The definition, pair by pair in map order (the torch path's scatter).
+    fn reference(x: &[f64], c_in: usize, w: &[f64], c_out: usize, p: &Pairs) -> Vec<f64> {
+        let mut out = vec![0.0; p.n_rows * c_out];
+        for k in 0..p.volume() {
+            for q in p.ptr[k]..p.ptr[k + 1] {
+                let (r, c) = (p.rows[q] as usize, p.cols[q] as usize);
+                for i in 0..c_in {
+                    for o in 0..c_out {
+                        out[r * c_out + o] += x[c * c_in + i] * w[(k * c_in + i) * c_out + o];
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn close(a: &[f64], b: &[f64]) {
+        assert_eq!(a.len(), b.len());
+        for (u, v) in a.iter().zip(b) {
+            assert!((u - v).abs() < 1e-9, "{u} vs {v}");
+        }
+    }
+
+    #[test]
+    fn conv_matches_the_definition_direct_and_gathered() {
+        // (1, 16), (4, 8), (16, 32) run the direct loop; (7, 100), (32, 64) the GEMM.
+        for &(c_in, c_out) in &[(1, 16), (4, 8), (3, 5), (16, 32), (7, 100), (32, 64)] {
+            let p = random_pairs(700, 1300, 27, 7, false);
+            let x = dense(700 * c_in, 1, |v| v);
+            let w = dense(27 * c_in * c_out, 2, |v| v);
+            close(
+                &conv(&x, c_in, &w, c_out, &p).unwrap(),
+                &reference(&x, c_in, &w, c_out, &p),
+            );
+            // the transposed pairs: unsorted rows within offsets, sorted by new()
+            let t = p.transposed();
+            let g = dense(1300 * c_in, 3, |v| v);
+            close(
+                &conv(&g, c_in, &w, c_out, &t).unwrap(),
+                &reference(&g, c_in, &w, c_out, &t),
+            );
+        }
+    }
+
+    #[test]
+    fn unsorted_maps_are_sorted_stably() {
+        let a = random_pairs(300, 400, 9, 11, true);
+        assert!(a
+            .ptr
+            .windows(2)
+            .all(|w| a.rows[w[0]..w[1]].windows(2).all(|r| r[0] <= r[1])));
+        let x = dense(300 * 3, 1, |v| v);
+        let w = dense(9 * 3 * 4, 2, |v| v);
+        close(
+            &conv(&x, 3, &w, 4, &a).unwrap(),
+            &reference(&x, 3, &w, 4, &a),
+        );
+    }
+
+    #[test]
+    fn weight_grad_matches_the_definition() {
+        for &(c_in, c_out) in &[(5, 12), (1, 16), (32, 64)] {
+            let p = random_pairs(100, 2500, 27, 9, false);
+            let x = dense(100 * c_in, 1, |v| v);
+            let g = dense(2500 * c_out, 2, |v| v);
+            let got = weight_grad(&x, c_in, &g, c_out, &p).unwrap();
+            for k in 0..27 {
+                for i in 0..c_in {
+                    for o in 0..c_out {
+                        let want: f64 = (p.ptr[k]..p.ptr[k + 1])
+                            .map(|q| {
+                                x[p.cols[q] as usize * c_in + i] * g[p.rows[q] as usize * c_out + o]
+                            })
+                            .sum();
+                        let v = got[(k * c_in + i) * c_out + o];
+                        assert!((v - want).abs() < 1e-9, "{v} vs {want}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn same_result_on_any_thread_count() {
+        let p = random_pairs(2000, 3000, 27, 5, false);
+        let run = |threads: usize, c: usize| {
+            let x = dense(2000 * c, 1, |v| v as f32);
+            let w = dense(27 * c * c, 2, |v| v as f32);
+            let g = dense(3000 * c, 3, |v| v as f32);
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                (
+                    conv(&x, c, &w, c, &p).unwrap(),
+                    weight_grad(&x, c, &g, c, &p).unwrap(),
+                )
+            })
+        };
+        for c in [16, 64] {
+            let one = run(1, c);
+            assert_eq!(one, run(3, c));
+            assert_eq!(one, run(8, c));
+        }
+    }
+
+    #[test]
+    fn occupancy_conv_and_grad_match_the_definition() {
+        let (n, vol, c): (usize, usize, usize) = (3000, 343, 16);
+        let words = vol.div_ceil(64);
+        let mut rng = SplitMix64::new(4);
+        let mut bits = vec![0u64; n * words];
+        for v in 0..n {
+            for k in 0..vol {
+                if rng.next_u64().is_multiple_of(4) {
+                    bits[v * words + k / 64] |= 1 << (k % 64);
+                }
+            }
+        }
+        let w = dense(vol * c, 1, |v| v);
+        let g = dense(n * c, 2, |v| v);
+        let out = occupancy_conv(&bits, words, &w, c).unwrap();
+        let gw = occupancy_grad(&bits, words, &g, c, vol).unwrap();
+        let set = |v: usize, k: usize| bits[v * words + k / 64] >> (k % 64) & 1 == 1;
+        for v in (0..n).step_by(37) {
+            for o in 0..c {
+                let want: f64 = (0..vol).filter(|&k| set(v, k)).map(|k| w[k * c + o]).sum();
+                assert!((out[v * c + o] - want).abs() < 1e-9);
+            }
+        }
+        for k in (0..vol).step_by(7) {
+            for o in 0..c {
+                let want: f64 = (0..n).filter(|&v| set(v, k)).map(|v| g[v * c + o]).sum();
+                assert!((gw[k * c + o] - want).abs() < 1e-9);
+            }
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        assert_eq!(
+            pool.install(|| occupancy_grad(&bits, words, &g, c, vol).unwrap()),
+            gw
+        );
+        // bits past the last offset, wrong word counts, wrong shapes
+        let mut bad = bits.clone();
+        bad[words - 1] |= 1 << 63;
+        assert!(occupancy_conv(&bad, words, &w, c).is_err());
+        assert!(occupancy_conv(&bits, words + 1, &w, c).is_err());
+        assert!(occupancy_grad(&bits, words, &g[1..], c, vol).is_err());
+        assert!(occupancy_conv(&bits, words, &w, 0).is_err());
+    }
+
+    #[test]
+    fn bad_input_is_an_error() {
+        let ok = random_pairs(10, 10, 3, 1, false);
+        let (r, c, ptr) = (ok.rows.clone(), ok.cols.clone(), ok.ptr.clone());
+        assert!(Pairs::new(r.clone(), c.clone(), ptr.clone(), 5, 10).is_err()); // row range
+        assert!(Pairs::new(r.clone(), c.clone(), ptr.clone(), 10, 5).is_err()); // col range
+        assert!(Pairs::new(r.clone(), c[1..].to_vec(), ptr.clone(), 10, 10).is_err());
+        assert!(Pairs::new(r.clone(), c.clone(), vec![0, 1], 10, 10).is_err());
+        let mut bad = ptr.clone();
+        bad.swap(1, 2);
+        assert!(Pairs::new(r, c, bad, 10, 10).is_err() || ptr[1] == ptr[2]);
+        let x = vec![0.0f32; 10 * 4];
+        let w = vec![0.0f32; 3 * 4 * 2];
+        assert!(conv(&x, 4, &w, 2, &ok).is_ok());
+        assert!(conv(&x[..36], 4, &w, 2, &ok).is_err());
+        assert!(conv(&x, 4, &w[..16], 2, &ok).is_err());
+        assert!(conv(&x, 0, &[], 2, &ok).is_err());
+        assert!(conv(&x, 4, &[], 0, &ok).is_err());
+        assert!(weight_grad(&x, 4, &x[..10], 2, &ok).is_err());
+    }
+}
