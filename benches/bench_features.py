@@ -1,13 +1,16 @@
-"""Feature extraction of LAHNet vs the FCGF configuration of the same code, one run.
+"""Feature extraction of LAHNet vs the FCGF configuration of the same code, one run, for
+each sparse-convolution backend (the Rust CPU kernel and the torch reference path).
 
     python3 benches/bench_features.py [--shared ../shared] [--threads 2] [--repeats 3]
+        [--voxel 0.025] [--backends rust,torch]
 
 On a real 3DMatch pair (7-scenes-redkitchen cloud_bin_0 / cloud_bin_1, 2.5 cm voxels):
 geometry-plan time (Rust, both clouds), forward time under ``no_grad`` (best of
-``--repeats``), FES = forward seconds per voxel of the pair (the paper's s/point), peak
-resident memory, and forward + backward time of one training pair (train mode, a scalar
-loss on both outputs). Each configuration runs in its own process so peak memory is its
-own. Writes results/bench_features.json.
+``--repeats``; batching included), inference time (``extract_features``' path: batch norm
+folded, ``inference_mode``), FES = inference seconds per voxel of the pair (the paper's
+s/point), peak resident memory, and forward + backward time of one training pair (train
+mode, a scalar loss on both outputs). Each configuration runs in its own process so peak
+memory is its own. Writes results/bench_features.json.
 """
 
 from __future__ import annotations
@@ -26,19 +29,27 @@ from pathlib import Path
 CONFIGS = {
     "LAHNet": {},
     "FCGF": {"group_transformer": False, "interaction_transformer": False},
+    "shipped": None,  # the bundled default weights (FCGF configuration, 16-128 channels)
 }
 
 
-def worker(name: str, shared: Path, repeats: int) -> dict:
+def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
     import torch
 
     import lahnet_rs as lr
+    from lahnet_rs.model.fold import inference_model
 
     real = shared / "data" / "real" / "3dmatch_7-scenes-redkitchen"
     clouds = [lr.read_points(real / f"cloud_bin_{i}.ply") for i in (0, 1)]
     torch.manual_seed(0)
-    model = lr.LAHNet(**CONFIGS[name]).eval()
-    coords = [lr.voxelize(c, 0.025)[0] for c in clouds]
+    cfg = CONFIGS[name]
+    if cfg is None:
+        from lahnet_rs.pipeline import resolve_model
+
+        model = resolve_model("default").eval()
+    else:
+        model = lr.LAHNet(**cfg).eval()
+    coords = [lr.voxelize(c, voxel)[0] for c in clouds]
     t = time.perf_counter()
     plans = [model.plan(c) for c in coords]
     plan_s = time.perf_counter() - t
@@ -50,6 +61,14 @@ def worker(name: str, shared: Path, repeats: int) -> dict:
             t = time.perf_counter()
             model(*plans)
             fwd = min(fwd, time.perf_counter() - t)
+    inf = math.inf
+    with torch.inference_mode():
+        folded = inference_model(model)
+        folded(*plans)
+        for _ in range(repeats):
+            t = time.perf_counter()
+            folded(*plans)
+            inf = min(inf, time.perf_counter() - t)
     model.train()
     fb = math.inf
     for _ in range(repeats):
@@ -61,10 +80,12 @@ def worker(name: str, shared: Path, repeats: int) -> dict:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10  # KiB -> MiB
     return {
         "config": name,
+        "backend": os.environ.get("LAHNET_SPARSE", "auto"),
         "voxels": n,
         "plan_s": plan_s,
         "forward_s": fwd,
-        "fes_s_per_point": fwd / n,
+        "inference_s": inf,
+        "fes_s_per_point": inf / n,
         "forward_backward_s": fb,
         "peak_rss_mib": rss,
         "parameters": sum(p.numel() for p in model.parameters()),
@@ -76,6 +97,9 @@ def main() -> None:
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[2] / "shared")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--voxel", type=float, default=0.025)
+    ap.add_argument("--backends", default="rust,torch")
+    ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--worker", choices=list(CONFIGS))
     args = ap.parse_args()
     if args.worker:
@@ -85,10 +109,11 @@ def main() -> None:
 
         torch.set_num_threads(args.threads)
         lr.set_num_threads(args.threads)
-        print(json.dumps(worker(args.worker, args.shared, args.repeats)))
+        print(json.dumps(worker(args.worker, args.shared, args.repeats, args.voxel)))
         return
     rows = []
-    for name in CONFIGS:
+    configs = args.configs.split(",")
+    for name, backend in [(c, b) for b in args.backends.split(",") for c in configs]:
         cmd = [
             sys.executable,
             __file__,
@@ -100,30 +125,44 @@ def main() -> None:
             str(args.threads),
             "--repeats",
             str(args.repeats),
+            "--voxel",
+            str(args.voxel),
         ]
-        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        env = {**os.environ, "LAHNET_SPARSE": backend}
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
     print(
-        f"\nfeature extraction, real 3DMatch pair at 2.5 cm, CPU, {args.threads} threads "
+        f"\nfeature extraction, real 3DMatch pair at {100 * args.voxel:g} cm, CPU, "
+        f"{args.threads} threads "
         f"({platform.processor() or platform.machine()}, {os.cpu_count()} cpus)"
     )
     hdr = (
-        f"{'config':<8}{'voxels':>8}{'params':>10}{'plan ms':>9}{'fwd s':>8}"
-        f"{'FES s/pt':>11}{'fwd+bwd s':>11}{'peak MiB':>10}"
+        f"{'config':<8}{'backend':<8}{'voxels':>8}{'params':>10}{'plan ms':>9}{'fwd s':>8}"
+        f"{'infer s':>9}{'FES s/pt':>11}{'fwd+bwd s':>11}{'peak MiB':>10}"
     )
     print(hdr)
     for r in rows:
         print(
-            f"{r['config']:<8}{r['voxels']:>8}{r['parameters']:>10}{1e3 * r['plan_s']:>9.0f}"
-            f"{r['forward_s']:>8.3f}{r['fes_s_per_point']:>11.2e}"
-            f"{r['forward_backward_s']:>11.3f}{r['peak_rss_mib']:>10.0f}"
+            f"{r['config']:<8}{r['backend']:<8}{r['voxels']:>8}{r['parameters']:>10}"
+            f"{1e3 * r['plan_s']:>9.0f}{r['forward_s']:>8.3f}{r['inference_s']:>9.3f}"
+            f"{r['fes_s_per_point']:>11.2e}{r['forward_backward_s']:>11.3f}"
+            f"{r['peak_rss_mib']:>10.0f}"
         )
-    lah, fcgf = rows
-    print(
-        f"LAHNet / FCGF: forward {lah['forward_s'] / fcgf['forward_s']:.2f}x, "
-        f"forward+backward {lah['forward_backward_s'] / fcgf['forward_backward_s']:.2f}x "
-        "(target <= 1.5x)"
-    )
+    by = {(r["config"], r["backend"]): r for r in rows}
+    for b in args.backends.split(","):
+        if ("LAHNet", b) not in by or ("FCGF", b) not in by:
+            continue
+        lah, fcgf = by[("LAHNet", b)], by[("FCGF", b)]
+        print(
+            f"{b}: LAHNet / FCGF forward {lah['forward_s'] / fcgf['forward_s']:.2f}x, "
+            f"forward+backward {lah['forward_backward_s'] / fcgf['forward_backward_s']:.2f}x"
+        )
+    for c in configs:
+        if (c, "torch") in by and (c, "rust") in by:
+            t, r = by[(c, "torch")], by[(c, "rust")]
+            inf = t["inference_s"] / r["inference_s"]
+            fb = t["forward_backward_s"] / r["forward_backward_s"]
+            print(f"{c}: torch path / Rust kernel: inference {inf:.2f}x, fwd+bwd {fb:.2f}x")
     out = Path("results")
     out.mkdir(exist_ok=True)
     (out / "bench_features.json").write_text(

@@ -304,3 +304,29 @@ def test_plans_build_in_dataloader_workers(pair) -> None:
             fp, _ = m(a, b)
             ref, _ = m(m.plan(voxels(clouds[i])), m.plan(voxels(clouds[i + 1])))
         torch.testing.assert_close(fp, ref)
+
+
+def test_folded_batch_norm_gives_the_same_features(pair) -> None:
+    """Inference folds every batch norm into its convolution: same features to 1e-5, the
+    copy rebuilt when the weights change, the original model untouched."""
+    from lahnet_rs.model.fold import fold_batch_norm, inference_model
+
+    m = model()
+    a, b = (voxels(p) for p in pair)
+    with torch.no_grad():  # some non-trivial running statistics
+        m.train()
+        m(m.plan(a), m.plan(b))
+    m.eval()
+    want = features(m, a, b)
+    folded = fold_batch_norm(m)
+    assert not any(isinstance(x, torch.nn.BatchNorm1d) for x in folded.backbone.modules())
+    got = features(folded, a, b)
+    for w, g in zip(want, got, strict=True):
+        torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
+    cached = inference_model(m)
+    assert inference_model(m) is cached
+    with torch.no_grad():
+        m.backbone.final.bias.add_(0.5)
+    assert inference_model(m) is not cached
+    assert any(isinstance(x, torch.nn.BatchNorm1d) for x in m.backbone.modules())
+    assert "_folded" not in m.state_dict() and all("_folded" not in k for k in m.state_dict())

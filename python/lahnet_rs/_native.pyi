@@ -79,12 +79,56 @@ def geometry_plan(
     coords_arr: npt.NDArray[np.int32],
     levels: int,
     conv1_kernel: int,
+    conv1_map: bool,
     windows: list[tuple[int, int]],
     scheme: str,
     bins: int,
     rounds: int,
     seed: int,
 ) -> dict[str, Any]: ...
+def cat_kernel_maps(
+    inputs: list[npt.NDArray[np.int64]],
+    outputs: list[npt.NDArray[np.int64]],
+    ptrs: list[npt.NDArray[np.int64]],
+    in_off: list[int],
+    out_off: list[int],
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]]: ...
+
+class ConvMap:
+    """A kernel map owned by the Rust sparse convolution (pairs by output and by input)."""
+
+    @property
+    def n_in(self) -> int: ...
+    @property
+    def n_out(self) -> int: ...
+    @property
+    def volume(self) -> int: ...
+
+def conv_map(
+    input: npt.NDArray[np.int64],
+    output: npt.NDArray[np.int64],
+    ptr: npt.NDArray[np.int64],
+    n_in: int,
+    n_out: int,
+) -> ConvMap: ...
+def conv_apply(
+    x: npt.NDArray[np.floating[Any]],
+    w: npt.NDArray[np.floating[Any]],
+    map: ConvMap,
+    by_input: bool = False,
+) -> npt.NDArray[np.floating[Any]]: ...
+def conv_weight_grad(
+    x: npt.NDArray[np.floating[Any]],
+    g: npt.NDArray[np.floating[Any]],
+    map: ConvMap,
+    transposed: bool = False,
+) -> npt.NDArray[np.floating[Any]]: ...
+def occupancy_conv(
+    bits: npt.NDArray[np.uint64], w: npt.NDArray[np.floating[Any]]
+) -> npt.NDArray[np.floating[Any]]: ...
+def occupancy_grad(
+    bits: npt.NDArray[np.uint64], g: npt.NDArray[np.floating[Any]], volume: int
+) -> npt.NDArray[np.floating[Any]]: ...
 def icp(
     src: npt.NDArray[np.float32],
     tgt: npt.NDArray[np.float32],

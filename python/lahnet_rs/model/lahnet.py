@@ -342,7 +342,7 @@ def load_model(path: str | Path, *, device: torch.device | str | None = None) ->
     return model.to(as_device(device)).eval()
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def extract_features(
     model: LAHNet,
     source: Any,
@@ -351,7 +351,8 @@ def extract_features(
     voxel_size: float = 0.025,
     device: torch.device | str | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Voxelises both clouds, builds their plans and runs the model under ``no_grad``.
+    """Voxelises both clouds, builds their plans and runs the model under
+    ``torch.inference_mode``, batch norm folded into the convolutions (:mod:`.fold`).
 
     Returns ``(src_voxels, src_feats, tgt_voxels, tgt_feats)`` as numpy: the kept points
     (K, 3) float32 (first point of each voxel) and their (K, 32) float32 features.
@@ -367,10 +368,7 @@ def extract_features(
         coords, index = voxelize(p, voxel_size)
         pts.append(p[index])
         plans.append(model.plan(coords))
-    was_training = model.training
-    model.eval()
-    try:
-        fp, fq = model(plans[0], plans[1])
-    finally:
-        model.train(was_training)
+    from .fold import inference_model
+
+    fp, fq = inference_model(model)(plans[0], plans[1])
     return pts[0], fp.float().cpu().numpy(), pts[1], fq.float().cpu().numpy()

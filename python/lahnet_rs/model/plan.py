@@ -8,6 +8,7 @@ index by the cloud's start at its level, so the network runs on all clouds at on
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -166,9 +167,15 @@ class Occupancy:
 
     def dense(self, dtype: torch.dtype) -> torch.Tensor:
         """(N, k^3) 0/1 matrix (the torch path; bits past the last offset dropped)."""
-        shifts = torch.arange(64, device=self.bits.device)
-        unpacked = (self.bits.unsqueeze(-1) >> shifts) & 1
-        return unpacked.reshape(len(self.bits), -1)[:, : self.volume].to(dtype)
+        if sys.byteorder != "little":  # words as they are: 64 shifts per word
+            shifts = torch.arange(64, device=self.bits.device)
+            words = (self.bits.unsqueeze(-1) >> shifts) & 1
+            return words.reshape(len(self.bits), -1)[:, : self.volume].to(dtype)
+        # Bytes of little-endian words: bit k is bit k % 8 of byte k // 8.
+        by = self.bits.contiguous().view(torch.uint8)
+        shifts = torch.arange(8, device=by.device, dtype=torch.uint8)
+        unpacked = (by.unsqueeze(-1) >> shifts) & 1
+        return unpacked.reshape(len(by), -1)[:, : self.volume].to(dtype)
 
 
 @dataclass(frozen=True)

@@ -84,10 +84,15 @@ class _SparseConv(torch.autograd.Function):
 class _RustSparseConv(torch.autograd.Function):
     @staticmethod
     def forward(
-        ctx: Any, feats: torch.Tensor, weight: torch.Tensor, cmap: Any, transpose: bool
+        ctx: Any,
+        feats: torch.Tensor,
+        weight: torch.Tensor,
+        cmap: Any,
+        transpose: bool,
+        symmetric: bool,
     ) -> torch.Tensor:
         ctx.save_for_backward(feats, weight)
-        ctx.cmap, ctx.transpose = cmap, transpose
+        ctx.cmap, ctx.transpose, ctx.symmetric = cmap, transpose, symmetric
         # A transposed conv's rows are the map's (fine) inputs.
         out = _native.conv_apply(_np(feats), _np(weight), cmap, by_input=transpose)
         return torch.from_numpy(out)
@@ -98,13 +103,20 @@ class _RustSparseConv(torch.autograd.Function):
         g = _np(grad)
         gx = gw = None
         if ctx.needs_input_grad[0]:  # the same kernel, rows and weights transposed
-            wt = _np(weight.transpose(1, 2))
-            gx = torch.from_numpy(_native.conv_apply(g, wt, ctx.cmap, by_input=not ctx.transpose))
+            if ctx.symmetric:
+                # A stride-1 map is its own transpose with offset k <-> K-1-k: pair (i, o)
+                # at k is pair (o, i) at K-1-k. So the forward pairs serve, weights flipped.
+                wt = _np(weight.flip(0).transpose(1, 2))
+                gx = torch.from_numpy(_native.conv_apply(g, wt, ctx.cmap))
+            else:
+                wt = _np(weight.transpose(1, 2))
+                by_input = not ctx.transpose
+                gx = torch.from_numpy(_native.conv_apply(g, wt, ctx.cmap, by_input=by_input))
         if ctx.needs_input_grad[1]:
             gw = torch.from_numpy(
                 _native.conv_weight_grad(_np(feats), g, ctx.cmap, transposed=ctx.transpose)
             )
-        return gx, gw, None, None
+        return gx, gw, None, None, None
 
 
 def _np(t: torch.Tensor) -> Any:
@@ -156,7 +168,8 @@ def sparse_conv(
     if feats.shape[0] != n_in:
         raise ValueError(f"features have {feats.shape[0]} rows, the map expects {n_in}")
     if _use_rust(feats, weight):
-        return _RustSparseConv.apply(feats, weight, _native_map(kmap), transpose)
+        symmetric = kmap.submanifold and not transpose
+        return _RustSparseConv.apply(feats, weight, _native_map(kmap), transpose, symmetric)
     identity = kmap.volume // 2 if kmap.submanifold and not transpose else -1
     kind = feats.device.type
     if torch.is_autocast_enabled(kind):

@@ -22,6 +22,9 @@ const ROW_BLOCK: usize = 512;
 const GRAD_CHUNK: usize = 1024;
 /// Layers with `c_in * c_out` up to this run the direct FMA loop; wider ones a GEMM.
 const DIRECT_MAX: usize = 512;
+/// The same for the weight gradient, whose rank-1 loop is slower than its GEMM sooner
+/// (measured: 16 x 16 channels, 4x slower than the gathered GEMM).
+const GRAD_DIRECT_MAX: usize = 64;
 
 /// A kernel map's pairs grouped by offset (`ptr[k]..ptr[k+1]`), sorted by row within each
 /// offset; `rows` index the output side (`n_rows`), `cols` the input side (`n_cols`).
@@ -429,7 +432,7 @@ impl<T: Real> Grad<'_, T> {
 
     #[inline(always)]
     fn offset_any(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
-        if self.c_in * self.c_out <= DIRECT_MAX {
+        if self.c_in * self.c_out <= GRAD_DIRECT_MAX {
             self.rank1(cols, rows, gw)
         } else {
             self.gathered(cols, rows, gw)
