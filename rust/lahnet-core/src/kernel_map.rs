@@ -248,10 +248,10 @@ pub fn occupancy_words(kernel_size: usize) -> usize {
 /// convolution of a constant input needs (FCGF's first layer: `Σ_k occupied W[k]`), in
 /// `⌈K/64⌉` words per voxel instead of one index pair per neighbour.
 ///
-/// Built column-wise: voxels sorted by `(x, y, z)`; per voxel and per `(dx, dy)` one hash
-/// lookup of the column and a binary search for `z - r`, the `dz` run then read off in
-/// order (`dz` is the fastest-varying offset, so a column fills consecutive bits): `k²`
-/// lookups per voxel instead of `k³` probes.
+/// Built column-wise: voxels sorted by `(x, y, z)`; each `(x, y)` column looks up its `k²`
+/// neighbouring columns once and sweeps each with a forward-only pointer, reading the
+/// `dz` runs off in order (`dz` is the fastest-varying offset, so a column fills
+/// consecutive bits): no per-voxel hash probe at all, instead of `k³` per voxel.
 pub fn occupancy(coords: &[Coord], kernel_size: usize) -> Result<Vec<u64>> {
     kernel_offsets(kernel_size)?; // checks the size
     let n = coords.len();
@@ -279,45 +279,59 @@ pub fn occupancy(coords: &[Coord], kernel_size: usize) -> Result<Vec<u64>> {
     }
     let zs: Vec<i32> = order.iter().map(|&i| coords[i as usize][2]).collect();
     // Columns: (x, y) -> start in the sorted order; a column ends where the next starts.
-    let mut starts: Vec<u32> = Vec::new();
+    let mut starts: Vec<usize> = Vec::new();
     let mut heads: Vec<Coord> = Vec::new();
     for (s, &i) in order.iter().enumerate() {
         let c = coords[i as usize];
         if heads.last().is_none_or(|h| h[0] != c[0] || h[1] != c[1]) {
             heads.push([c[0], c[1], 0]);
-            starts.push(s as u32);
+            starts.push(s);
         }
     }
-    starts.push(n as u32);
+    starts.push(n);
     let columns = CoordTable::new(&heads)?;
     let k = kernel_size;
     let r = (k / 2) as i32;
     let words = occupancy_words(k);
-    let mut bits = vec![0u64; n * words];
-    bits.par_chunks_mut(words)
-        .zip(coords.par_iter())
-        .for_each(|(b, c)| {
-            for dx in -r..=r {
-                for dy in -r..=r {
-                    let Some(col) = columns.get(&[c[0] + dx, c[1] + dy, 0]) else {
-                        continue;
-                    };
-                    let (s, e) = (
-                        starts[col as usize] as usize,
-                        starts[col as usize + 1] as usize,
-                    );
-                    let run = &zs[s..e];
-                    let from = run.partition_point(|&z| z < c[2] - r);
-                    let base = (((dx + r) as usize * k) + (dy + r) as usize) * k;
-                    for &z in &run[from..] {
-                        if z > c[2] + r {
-                            break;
-                        }
-                        let slot = base + (z - c[2] + r) as usize;
+    // Bits in sorted order, one slice per column; every column sweeps each neighbouring
+    // column once with a pointer that only moves forward (both runs ascend in z).
+    let mut sorted_bits = vec![0u64; n * words];
+    let bounds: Vec<usize> = starts.iter().map(|&s| s * words).collect();
+    let mut slices = split_u64(&mut sorted_bits, &bounds);
+    slices.par_iter_mut().enumerate().for_each(|(ci, out)| {
+        let head = heads[ci];
+        let run = &zs[starts[ci]..starts[ci + 1]];
+        for dx in -r..=r {
+            for dy in -r..=r {
+                let Some(nc) = columns.get(&[head[0] + dx, head[1] + dy, 0]) else {
+                    continue;
+                };
+                let other = &zs[starts[nc as usize]..starts[nc as usize + 1]];
+                let base = (((dx + r) as usize * k) + (dy + r) as usize) * k;
+                let mut lo = 0;
+                for (q, &z) in run.iter().enumerate() {
+                    while lo < other.len() && other[lo] < z - r {
+                        lo += 1;
+                    }
+                    let b = &mut out[q * words..(q + 1) * words];
+                    for &oz in other[lo..].iter().take_while(|&&oz| oz <= z + r) {
+                        let slot = base + (oz - z + r) as usize;
                         b[slot / 64] |= 1 << (slot % 64);
                     }
                 }
             }
+        }
+    });
+    let mut rank = vec![0u32; n];
+    for (s, &i) in order.iter().enumerate() {
+        rank[i as usize] = s as u32;
+    }
+    let mut bits = vec![0u64; n * words];
+    bits.par_chunks_mut(words)
+        .zip(rank.par_iter())
+        .for_each(|(b, &s)| {
+            let s = s as usize;
+            b.copy_from_slice(&sorted_bits[s * words..(s + 1) * words]);
         });
     Ok(bits)
 }
@@ -385,6 +399,17 @@ pub fn concat_grouped(
             }
         });
     Ok((input, output, ptr))
+}
+
+fn split_u64<'a>(buf: &'a mut [u64], ptr: &[usize]) -> Vec<&'a mut [u64]> {
+    let mut parts = Vec::with_capacity(ptr.len() - 1);
+    let mut rest = buf;
+    for w in ptr.windows(2) {
+        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
+        parts.push(head);
+        rest = tail;
+    }
+    parts
 }
 
 fn split_i64<'a>(buf: &'a mut [i64], ptr: &[usize]) -> Vec<&'a mut [i64]> {

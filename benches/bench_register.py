@@ -1,0 +1,96 @@
+"""`lahnet register` against Open3D FPFH + RANSAC on the real pairs, one run.
+
+    python3 benches/bench_register.py [--shared ../shared] [--threads 2] [--repeats 3]
+
+The three real 3DMatch pairs of ``shared/data/real/3dmatch_7-scenes-redkitchen``: wall time
+of ``lr.register`` with the bundled weights at their voxel size (voxelise, plan, features,
+matching, estimation; defaults) and of Open3D's voxel_down_sample + normals + FPFH +
+``registration_ransac_based_on_feature_matching`` (mutual filter, 50 000 iterations,
+confidence 0.999) at the same voxel size, median of ``--repeats``; success against the
+ground truth (RRE < 15°, RTE < 0.3 m) for both. Open3D is an optional dependency.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def open3d_register(src: np.ndarray, tgt: np.ndarray, v: float) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    clouds = []
+    for pts in (src, tgt):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+        pc = pc.voxel_down_sample(v)
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
+        f = reg.compute_fpfh_feature(
+            pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100)
+        )
+        clouds.append((pc, f))
+    res = reg.registration_ransac_based_on_feature_matching(
+        clouds[0][0],
+        clouds[1][0],
+        clouds[0][1],
+        clouds[1][1],
+        True,
+        2 * v,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [reg.CorrespondenceCheckerBasedOnDistance(2 * v)],
+        reg.RANSACConvergenceCriteria(50_000, 0.999),
+    )
+    return np.asarray(res.transformation)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[2] / "shared")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    import torch
+
+    import lahnet_rs as lr
+    from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
+    from lahnet_rs.metrics import rre, rte
+    from lahnet_rs.pipeline import model_voxel_size, resolve_model
+
+    torch.set_num_threads(args.threads)
+    lr.set_num_threads(args.threads)
+    real = args.shared / "data" / "real" / "3dmatch_7-scenes-redkitchen"
+    bench = ThreeDMatchBenchmark(str(real.parent), "3DMatch", missing="skip")
+    model = resolve_model("default")
+    v = model_voxel_size(model)
+    ok = lambda t, gt: rre(t, gt) < 15 and rte(t, gt) < 0.3  # noqa: E731
+    print(
+        f"register vs Open3D FPFH + RANSAC, {v} m voxels, {args.threads} threads, median "
+        f"of {args.repeats}"
+    )
+    print(f"{'pair':<6}{'lahnet s':>10}{'ok':>4}{'Open3D s':>10}{'ok':>4}{'ratio':>8}")
+    ratios = []
+    lr.register(bench[0].source, bench[0].target, model=model)  # warm up
+    for p in bench:
+        ours, theirs = [], []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            r = lr.register(p.source, p.target, model=model)
+            ours.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            t_o3d = open3d_register(p.source, p.target, v)
+            theirs.append(time.perf_counter() - t)
+        a, b = float(np.median(ours)), float(np.median(theirs))
+        ratios.append(a / b)
+        print(
+            f"{p.i}-{p.j:<4}{a:>10.3f}{'y' if ok(r.transform, p.transform) else 'n':>4}"
+            f"{b:>10.3f}{'y' if ok(t_o3d, p.transform) else 'n':>4}{a / b:>7.2f}x"
+        )
+    print(f"lahnet / Open3D time: median {np.median(ratios):.2f}x (target <= 0.5x)")
+
+
+if __name__ == "__main__":
+    main()
