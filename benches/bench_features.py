@@ -33,7 +33,7 @@ CONFIGS = {
 }
 
 
-def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
+def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> dict:
     import torch
 
     import lahnet_rs as lr
@@ -49,6 +49,8 @@ def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
         model = resolve_model("default").eval()
     else:
         model = lr.LAHNet(**cfg).eval()
+    model = model.to(device)
+    sync = torch.cuda.synchronize if model.device.type == "cuda" else (lambda: None)
     coords = [lr.voxelize(c, voxel)[0] for c in clouds]
     t = time.perf_counter()
     plans = [model.plan(c) for c in coords]
@@ -60,6 +62,7 @@ def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
         for _ in range(repeats):
             t = time.perf_counter()
             model(*plans)
+            sync()
             fwd = min(fwd, time.perf_counter() - t)
     inf = math.inf
     with torch.inference_mode():
@@ -68,6 +71,7 @@ def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
         for _ in range(repeats):
             t = time.perf_counter()
             folded(*plans)
+            sync()
             inf = min(inf, time.perf_counter() - t)
     model.train()
     fb = math.inf
@@ -76,11 +80,12 @@ def worker(name: str, shared: Path, repeats: int, voxel: float) -> dict:
         t = time.perf_counter()
         fp, fq = model(*plans)
         (fp.square().sum() + fq.sum()).backward()
+        sync()
         fb = min(fb, time.perf_counter() - t)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10  # KiB -> MiB
     return {
         "config": name,
-        "backend": os.environ.get("LAHNET_SPARSE", "auto"),
+        "backend": os.environ.get("LAHNET_SPARSE", "auto") if device == "cpu" else device,
         "voxels": n,
         "plan_s": plan_s,
         "forward_s": fwd,
@@ -100,6 +105,7 @@ def main() -> None:
     ap.add_argument("--voxel", type=float, default=0.025)
     ap.add_argument("--backends", default="rust,torch")
     ap.add_argument("--configs", default=",".join(CONFIGS))
+    ap.add_argument("--device", default="cpu", help="cpu or cuda (the torch path runs there)")
     ap.add_argument("--worker", choices=list(CONFIGS))
     args = ap.parse_args()
     if args.worker:
@@ -109,11 +115,12 @@ def main() -> None:
 
         torch.set_num_threads(args.threads)
         lr.set_num_threads(args.threads)
-        print(json.dumps(worker(args.worker, args.shared, args.repeats, args.voxel)))
+        print(json.dumps(worker(args.worker, args.shared, args.repeats, args.voxel, args.device)))
         return
     rows = []
     configs = args.configs.split(",")
-    for name, backend in [(c, b) for b in args.backends.split(",") for c in configs]:
+    backends = args.backends.split(",") if args.device == "cpu" else ["torch"]
+    for name, backend in [(c, b) for b in backends for c in configs]:
         cmd = [
             sys.executable,
             __file__,
@@ -127,6 +134,8 @@ def main() -> None:
             str(args.repeats),
             "--voxel",
             str(args.voxel),
+            "--device",
+            args.device,
         ]
         env = {**os.environ, "LAHNET_SPARSE": backend}
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
