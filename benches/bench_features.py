@@ -137,7 +137,8 @@ def main() -> None:
             "--device",
             args.device,
         ]
-        env = {**os.environ, "LAHNET_SPARSE": backend}
+        # as `import lahnet_rs` sets it when torch comes later (the worker imports torch first)
+        env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, "LAHNET_SPARSE": backend}
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
     print(
