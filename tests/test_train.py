@@ -106,6 +106,9 @@ def test_resume_continues_bit_for_bit(data: Path, tmp_path: Path, monkeypatch, o
     rows = list(csv.DictReader(open(tmp_path / "a" / "metrics.csv")))
     assert sum(1 for r in rows if r["val_fmr"]) == 2
     assert all(0 < float(r["val_mutual"]) <= 1 for r in rows if r["val_fmr"])
+    # collapse diagnostics are logged with every validation
+    assert all(1 <= float(r["val_erank"]) <= 32 for r in rows if r["val_fmr"])
+    assert all(-1 <= float(r["val_cos"]) <= 1 for r in rows if r["val_fmr"])
     # The resumed run's log has each step once, as the uninterrupted one.
     resumed = list(csv.DictReader(open(tmp_path / "b" / "metrics.csv")))
     assert [(r["epoch"], r["step"], r["loss"]) for r in resumed] == [

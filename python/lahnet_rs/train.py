@@ -204,13 +204,19 @@ def validate(
     voxels whose match is mutual) exposes collapsed, "hub" features, which starve RANSAC of
     correspondences while IR still looks fine. ``rr``: RANSAC on the mutual matches of
     ``val_points`` voxels per cloud, registered when the gt.info RMSE <= 0.2 m, over pairs
-    with j - i > 1 (the benchmark's recall; nan without gt.info)."""
+    with j - i > 1 (the benchmark's recall; nan without gt.info). The rest are the
+    diagnostics of :mod:`.model.diagnostics` (feature effective rank and random-pair cosine,
+    windows per cloud and their diameter, per transformer ‖Δ‖/‖x‖ and attention entropy,
+    Interaction Transformer partner statistics)."""
     from .metrics import rmse_3dmatch
+    from .model.diagnostics import Probe, feature_stats, window_stats
     from .ransac import ransac
 
     was = model.training
     model.eval()
     irs, mutual, registered = [], [], []
+    diag: dict[str, list[float]] = {}
+    probe = Probe(model)
     try:
         for k in range(min(cfg.val_pairs, len(bench))):
             p = bench[k]
@@ -219,8 +225,16 @@ def validate(
                 coords, idx = voxelize(cloud, cfg.voxel_size)
                 plans.append(model.plan(coords))
                 pts.append(cloud[idx])
-            fp, fq = model(plans[0], plans[1])
+            probe.set_truth(p.transform, cfg.voxel_size)
+            with probe:
+                fp, fq = model(plans[0], plans[1])
             fp, fq = fp.float().cpu().numpy(), fq.float().cpu().numpy()
+            for stats in (
+                feature_stats(fp, seed=k),
+                *(window_stats(q, cfg.voxel_size) for q in plans),
+            ):
+                for key, val in stats.items():
+                    diag.setdefault(key, []).append(val)
             rng = np.random.default_rng([cfg.seed, k])
             sel = rng.choice(len(fp), min(len(fp), cfg.val_points), replace=False)
             nn = mutual_matches(fp[sel], fq, mutual=False)
@@ -245,6 +259,8 @@ def validate(
         "ir": float(np.mean(irs)),
         "mutual": float(np.mean(mutual)),
         "rr": float(np.mean(registered)) if registered else math.nan,
+        **{key: float(np.mean(v)) for key, v in diag.items()},
+        **probe.summary(),
     }
 
 
@@ -389,7 +405,30 @@ class Trainer:
         if self.rank:
             return
         path = self.out / "metrics.csv"
-        cols = [
+        cols = self._columns(path)
+        new = not path.exists()
+        with open(path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow({c: row.get(c, "") for c in cols})
+        if self._tb is not None:
+            for k, v in row.items():
+                if k in ("loss", "pos", "neg", "lr") or k.startswith("val_"):
+                    if isinstance(v, float) and not math.isnan(v):
+                        self._tb.add_scalar(k, v, row["step"])
+
+    def _columns(self, path: Path) -> list[str]:
+        """The log's columns: an existing file's header (a resumed run keeps its layout),
+        else the fixed ones plus this model's diagnostics."""
+        if path.is_file():
+            with open(path, newline="") as f:
+                header = next(csv.reader(f), None)
+            if header:
+                return header
+        from .model.diagnostics import diagnostic_columns
+
+        fixed = [
             "epoch",
             "step",
             "loss",
@@ -403,16 +442,7 @@ class Trainer:
             "val_rr",
             "time",
         ]
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=cols)
-            if new:
-                w.writeheader()
-            w.writerow({c: row.get(c, "") for c in cols})
-        if self._tb is not None:
-            for k in ("loss", "pos", "neg", "val_fmr", "val_ir", "val_mutual", "val_rr", "lr"):
-                if k in row:
-                    self._tb.add_scalar(k, row[k], row["step"])
+        return fixed + diagnostic_columns(self.model)
 
     def _save(self, name: str) -> None:
         if self.rank == 0:

@@ -7,6 +7,7 @@ Every voxel sits in exactly one window, so outputs scatter back without collisio
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -33,6 +34,28 @@ def scatter_windows(x: torch.Tensor, out_win: torch.Tensor, windows: BatchWindow
     return x.index_put((windows.index[mask],), out_win[mask])
 
 
+def record_attention(
+    record: list[float] | None,
+    qh: torch.Tensor,
+    k: torch.Tensor,
+    key_mask: torch.Tensor,
+) -> None:
+    """Appends the mean attention entropy / log(keys) of one attention call to ``record``
+    (``qh`` (W, h, M, d), ``k`` (W, h, L, d), ``key_mask`` (W, L))."""
+    if record is None:
+        return
+    with torch.no_grad():
+        logits = (qh.float() @ k.float().transpose(-1, -2)) / math.sqrt(qh.shape[-1])
+        logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
+        prob = logits.softmax(-1)
+        ent = -(prob * prob.clamp(min=1e-30).log()).sum(-1)  # (W, h, M)
+        keys = key_mask.sum(-1).float()
+        ok = keys > 1
+        if bool(ok.any()):
+            norm = ent[ok] / keys[ok].log()[:, None, None]
+            record.append(float(norm.mean()))
+
+
 class Attention(nn.Module):
     """Multi-head attention with an inner width ``heads * head_dim`` that may differ from the
     model width (the paper's IT: 4 heads x 128 on 256 channels)."""
@@ -40,6 +63,9 @@ class Attention(nn.Module):
     def __init__(self, channels: int, heads: int, head_dim: int) -> None:
         super().__init__()
         self.heads, self.head_dim = heads, head_dim
+        #: When a list (set by ``diagnostics.Probe``), every call appends its attention
+        #: entropy / log(keys).
+        self.record: list[float] | None = None
         inner = heads * head_dim
         self.q = nn.Linear(channels, inner)
         self.kv = nn.Linear(channels, 2 * inner)
@@ -51,6 +77,7 @@ class Attention(nn.Module):
         h, d = self.heads, self.head_dim
         qh = self.q(q).view(w, m, h, d).transpose(1, 2)
         k, v = self.kv(kv).view(w, kv.shape[1], 2, h, d).permute(2, 0, 3, 1, 4)
+        record_attention(self.record, qh, k, key_mask)
         o = F.scaled_dot_product_attention(qh, k, v, attn_mask=key_mask[:, None, None, :])
         return self.out(o.transpose(1, 2).reshape(w, m, h * d))
 
