@@ -75,3 +75,29 @@ def test_zero_initialised_blocks_update_nothing():
         m(m.plan(a), m.plan(b))
     s = probe.summary()
     assert s["gt0_update"] == 0 and s["it_update"] == 0
+
+
+def test_partner_rules_switch_and_default_is_the_paper():
+    from lahnet_rs.model.attention import partner_scores
+
+    g = torch.rand(6, 8)
+    h = torch.rand(5, 8)
+    torch.testing.assert_close(partner_scores(g, h, "argmax"), g @ h.T)
+    assert LAHNet().config.it_partner == "argmax"
+    # a hub: one large-norm window wins every argmax row, not every cosine row
+    h[0] = 50 * torch.ones(8)
+    assert (partner_scores(g, h, "argmax").argmax(1) == 0).all()
+    ds = partner_scores(g, h, "dual_softmax")
+    assert ds.shape == (6, 5) and bool((ds >= 0).all())
+    torch.manual_seed(0)
+    a, b = pair()
+    for rule in ("cosine", "dual_softmax"):
+        m = LAHNet(gt_windows=(32, 16), it_window=8, it_partner=rule).eval()
+        assert m.it.partner == rule
+        with torch.no_grad():
+            fp, fq = m(m.plan(a), m.plan(b))
+        assert torch.isfinite(fp).all()
+    import pytest
+
+    with pytest.raises(ValueError, match="it_partner"):
+        LAHNet(it_partner="nearest")

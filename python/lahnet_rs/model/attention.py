@@ -178,6 +178,28 @@ class GroupTransformer(nn.Module):
         return scatter_windows(x, o, windows)
 
 
+#: How the Interaction Transformer pairs windows: ``argmax`` of ``G_p G_q^T`` (the paper's
+#: eq. 5; max-pooled post-ReLU features, so large-norm windows win every row: hubs),
+#: ``cosine`` (rows normalised first), ``dual_softmax`` (cosine scores through a softmax
+#: over rows times one over columns, temperature 0.1: a window popular with every row
+#: scores low, as in GeoTransformer's and LoFTR's matching).
+PARTNER_RULES = ("argmax", "cosine", "dual_softmax")
+DUAL_SOFTMAX_TEMPERATURE = 0.1
+
+
+def partner_scores(gp: torch.Tensor, gq: torch.Tensor, rule: str) -> torch.Tensor:
+    """(W_p, W_q) scores whose row / column argmax pick the partners."""
+    if rule == "argmax":
+        return gp @ gq.T  # the paper's W
+    c = F.normalize(gp, dim=1) @ F.normalize(gq, dim=1).T
+    if rule == "cosine":
+        return c
+    if rule == "dual_softmax":
+        z = c / DUAL_SOFTMAX_TEMPERATURE
+        return z.softmax(dim=1) * z.softmax(dim=0)
+    raise ValueError(f"partner rule must be one of {PARTNER_RULES}, got {rule!r}")
+
+
 class InteractionTransformer(nn.Module):
     """Bidirectional cross-attention between matched windows of a pair (eqs. 5-6).
 
@@ -198,9 +220,12 @@ class InteractionTransformer(nn.Module):
         level: int,
         window: int = 32,
         ffn_ratio: int = 2,
+        partner: str = "argmax",
     ) -> None:
         super().__init__()
-        self.level, self.window = level, window
+        if partner not in PARTNER_RULES:
+            raise ValueError(f"partner must be one of {PARTNER_RULES}, got {partner!r}")
+        self.level, self.window, self.partner = level, window, partner
         self.norm1 = nn.LayerNorm(channels)
         self.attn = Attention(channels, heads, head_dim)
         self.norm2 = nn.LayerNorm(channels)
@@ -212,16 +237,19 @@ class InteractionTransformer(nn.Module):
 
     @staticmethod
     def partners(
-        g: torch.Tensor, windows: BatchWindows, pairs: Sequence[tuple[int, int]]
+        g: torch.Tensor,
+        windows: BatchWindows,
+        pairs: Sequence[tuple[int, int]],
+        rule: str = "argmax",
     ) -> torch.Tensor:
-        """Global index of each window's best partner in the paired cloud (-1 if unpaired)."""
+        """Global index of each window's best partner in the paired cloud (-1 if unpaired),
+        by ``rule`` (:data:`PARTNER_RULES`)."""
         out = torch.full((g.shape[0],), -1, dtype=torch.long, device=g.device)
         p = windows.ptr
         for a, b in pairs:
-            gp, gq = g[p[a] : p[a + 1]], g[p[b] : p[b + 1]]
-            overlap = gp @ gq.T  # the paper's W
-            out[p[a] : p[a + 1]] = overlap.argmax(dim=1) + p[b]
-            out[p[b] : p[b + 1]] = overlap.argmax(dim=0) + p[a]
+            score = partner_scores(g[p[a] : p[a + 1]], g[p[b] : p[b + 1]], rule)
+            out[p[a] : p[a + 1]] = score.argmax(dim=1) + p[b]
+            out[p[b] : p[b + 1]] = score.argmax(dim=0) + p[a]
         return out
 
     def forward(
@@ -231,7 +259,7 @@ class InteractionTransformer(nn.Module):
         xw = gather_windows(x, windows)
         mask = windows.mask
         g = xw.masked_fill(~mask.unsqueeze(-1), float("-inf")).amax(dim=1)  # (W, C)
-        partner = self.partners(g, windows, pairs)
+        partner = self.partners(g, windows, pairs, self.partner)
         has = partner >= 0
         if not bool(has.any()):
             return x

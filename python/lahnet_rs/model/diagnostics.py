@@ -81,8 +81,11 @@ class Probe:
     :meth:`summary` averages what they recorded. Recording recomputes attention weights
     explicitly, so it is for validation, not training."""
 
-    def __init__(self, model: Any) -> None:
+    def __init__(self, model: Any, partner_rules: Sequence[str] = ()) -> None:
+        """``partner_rules``: also score these IT partner rules on the same features (keys
+        ``it_<rule>_top_share`` etc.), beside the model's own (keys ``it_top_share``...)."""
         self.model = model
+        self.rules = tuple(partner_rules)
         self.values: dict[str, list[float]] = defaultdict(list)
         self._handles: list[Any] = []
         self._truth: tuple[np.ndarray, float] | None = None
@@ -128,17 +131,19 @@ class Probe:
         windows = plan.windows[it.key]
         xw = gather_windows(x, windows)
         g = xw.masked_fill(~windows.mask.unsqueeze(-1), float("-inf")).amax(dim=1)
-        partner = it.partners(g, windows, pairs).cpu().numpy()
         p = windows.ptr
-        for a, b in pairs:
-            for c in (a, b):
-                own = partner[p[c] : p[c + 1]]
-                if len(own):
-                    counts = np.unique(own, return_counts=True)[1]
-                    self.values["it_top_share"].append(float(counts.max() / len(own)))
-                    self.values["it_distinct"].append(float(len(counts) / len(own)))
-            if self._truth is not None:
-                self.values["it_acc"].append(self._accuracy(plan, it, partner, a, b))
+        for rule, tag in [(it.partner, "it")] + [(r, f"it_{r}") for r in self.rules]:
+            partner = it.partners(g, windows, pairs, rule).cpu().numpy()
+            for a, b in pairs:
+                for c in (a, b):
+                    own = partner[p[c] : p[c + 1]]
+                    if len(own):
+                        counts = np.unique(own, return_counts=True)[1]
+                        self.values[f"{tag}_top_share"].append(float(counts.max() / len(own)))
+                        self.values[f"{tag}_distinct"].append(float(len(counts) / len(own)))
+                if self._truth is not None:
+                    acc = self._accuracy(plan, it, partner, a, b)
+                    self.values[f"{tag}_acc"].append(acc)
 
     def _accuracy(
         self, plan: BatchPlan, it: InteractionTransformer, partner: np.ndarray, a: int, b: int

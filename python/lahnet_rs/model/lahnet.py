@@ -15,7 +15,7 @@ from torch import nn
 
 from .._validate import as_device, integer, known_keys
 from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, SCHEMES, voxelize
-from .attention import GroupTransformer, InteractionTransformer
+from .attention import PARTNER_RULES, GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
 from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
 
@@ -79,6 +79,9 @@ class LAHNetConfig:
     gt_head_dims: tuple[int, ...] = (32, 64)
     cwn: int = 2
     it_window: int = 32
+    #: How IT windows find their partner (``attention.PARTNER_RULES``; "argmax" = the
+    #: paper's eq. 5).
+    it_partner: str = "argmax"
     it_heads: int = 4
     it_head_dim: int = 128
     ffn_ratio: int = 2
@@ -118,6 +121,10 @@ class LAHNetConfig:
             raise ValueError("gt_levels, gt_windows, gt_heads, gt_head_dims must match in length")
         if self.bins % 2:
             raise ValueError(f"LAHNet config bins must be even, got {self.bins}")
+        if self.it_partner not in PARTNER_RULES:
+            raise ValueError(
+                f"LAHNet config it_partner must be one of {PARTNER_RULES}, got {self.it_partner!r}"
+            )
         if self.scheme not in SCHEMES:
             raise ValueError(f"LAHNet config scheme must be one of {SCHEMES}, got {self.scheme!r}")
         m = self.bn_momentum
@@ -191,6 +198,7 @@ class LAHNet(nn.Module):
                 level=3,
                 window=cfg.it_window,
                 ffn_ratio=cfg.ffn_ratio,
+                partner=cfg.it_partner,
             )
             if cfg.interaction_transformer
             else None
