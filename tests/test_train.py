@@ -317,3 +317,33 @@ def test_short_training_raises_held_out_fmr(tmp_path: Path, source: str) -> None
     # fragments, so the IR factor is 1.4 rather than the 1.6 of the smaller ones.
     assert ir1 > 1.4 * ir0
     assert fmr1 >= 0.75 and fmr1 >= fmr0 + 0.5
+
+
+def test_warm_start_adds_transformers_to_fcgf_weights(tmp_path) -> None:
+    """init_weights + model overrides: the backbone loads, new transformer blocks start at
+    zero, so the warm-started LAHNet computes exactly the FCGF features it came from."""
+    from lahnet_rs.train import warm_start
+
+    torch.manual_seed(0)
+    fcgf = lr.LAHNet(
+        group_transformer=False,
+        interaction_transformer=False,
+        channels=(8, 16, 32, 64),
+        tr_channels=(16, 16, 16, 32),
+    )
+    fcgf.eval().save(tmp_path / "fcgf")
+    full = warm_start(
+        str(tmp_path / "fcgf"),
+        {"group_transformer": True, "interaction_transformer": True, "it_partner": "cosine"},
+    ).eval()
+    assert full.it is not None and full.it.partner == "cosine" and len(full.gt) == 2
+    room = lr.data.synthetic_room(20_000, seed=3)
+    a = lr.voxelize(room[room[:, 0] < 3], 0.08)[0]
+    b = lr.voxelize(room[room[:, 0] > 1], 0.08)[0]
+    with torch.no_grad():
+        want = fcgf(fcgf.plan(a), fcgf.plan(b))
+        got = full(full.plan(a), full.plan(b))
+    for w, g in zip(want, got, strict=True):
+        torch.testing.assert_close(g, w)
+    with pytest.raises(ValueError, match="do not fit"):
+        warm_start(str(tmp_path / "fcgf"), {"channels": [16, 32, 64, 128]})

@@ -281,6 +281,34 @@ def _aligned(s: PairSample) -> tuple[np.ndarray, np.ndarray]:
     return s.source.astype(np.float64) @ t[:3, :3].T + t[:3, 3], s.target.astype(np.float64)
 
 
+def warm_start(init: str, overrides: dict[str, Any]) -> LAHNet:
+    """The saved model ``init``; with ``overrides`` (e.g. transformers switched on), its
+    architecture changed by them and every saved tensor that still fits loaded: a warm
+    start from FCGF weights leaves only the new transformer blocks at their (zero-init)
+    start. Anything else that no longer fits is an error."""
+    from .pipeline import resolve_model
+
+    saved = resolve_model(init)
+    if not overrides:
+        return saved
+    cfg = LAHNetConfig.from_dict({**asdict(saved.config), **overrides})
+    model = LAHNet(cfg)
+    own = model.state_dict()
+    state = saved.state_dict()
+    bad = [k for k, v in state.items() if k in own and own[k].shape != v.shape]
+    gone = [k for k in state if k not in own and not k.startswith(("gt.", "it."))]
+    if bad or gone:
+        raise ValueError(
+            f"init_weights {init} do not fit the overridden model: shapes differ for "
+            f"{bad[:3]}, not in it: {gone[:3]} (only transformer blocks may be added or dropped)"
+        )
+    missing, _ = model.load_state_dict(state, strict=False)
+    new = [k for k in missing if not k.startswith(("gt.", "it."))]
+    if new:
+        raise ValueError(f"init_weights {init} lack backbone tensors {new[:3]}")
+    return model
+
+
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
     params, lr, wd = model.parameters(), cfg.lr, cfg.weight_decay
     if cfg.optimizer == "sgd":
@@ -308,9 +336,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)  # initial weights: the same on every rank
         mcfg = {"seed": cfg.seed, "voxel_size": cfg.voxel_size, **cfg.model}
         if cfg.init_weights:  # fine-tuning: the saved architecture, its weights
-            from .pipeline import resolve_model
-
-            self.model = resolve_model(cfg.init_weights).to(self.device)
+            self.model = warm_start(cfg.init_weights, cfg.model).to(self.device)
             self.model.config.voxel_size = cfg.voxel_size
         else:
             self.model = LAHNet(LAHNetConfig.from_dict(mcfg)).to(self.device)
