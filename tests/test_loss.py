@@ -98,3 +98,12 @@ def test_gradients_and_perfect_features() -> None:
     assert x.grad is not None and x.grad.abs().sum() > 0 and y.grad.abs().sum() > 0
     with pytest.raises(ValueError, match="no positive"):
         hardest_contrastive(x, y, np.zeros((0, 2), np.int64), np.random.default_rng(0))
+
+
+def test_membership_by_binary_search_equals_isin() -> None:
+    from lahnet_rs.loss import _member
+
+    rng = np.random.default_rng(0)
+    keys = np.sort(rng.integers(0, 1000, 300))
+    q = rng.integers(-5, 1010, 2000)
+    np.testing.assert_array_equal(_member(q, keys), np.isin(q, keys))

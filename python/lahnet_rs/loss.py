@@ -85,16 +85,22 @@ def hardest_contrastive(
     d01min, d01ind = d01.min(1)
     d10min, d10ind = d10.min(1)
     n = max(n0, n1)
-    pos_keys = _keys(positives[:, 0], positives[:, 1], n)
+    pos_keys = np.sort(_keys(positives[:, 0], positives[:, 1], n))  # sorted once, searched twice
     neg0 = _keys(pos[:, 0], sel1[d01ind.cpu().numpy()], n)
     neg1 = _keys(sel0[d10ind.cpu().numpy()], pos[:, 1], n)
-    mask0 = torch.from_numpy(~np.isin(neg0, pos_keys)).to(dev) & torch.isfinite(d01min)
-    mask1 = torch.from_numpy(~np.isin(neg1, pos_keys)).to(dev) & torch.isfinite(d10min)
+    mask0 = torch.from_numpy(~_member(neg0, pos_keys)).to(dev) & torch.isfinite(d01min)
+    mask1 = torch.from_numpy(~_member(neg1, pos_keys)).to(dev) & torch.isfinite(d10min)
     pos_loss = torch.relu((p0 - p1).pow(2).sum(1) - pos_margin).mean()
     neg_loss0 = torch.relu(neg_margin - d01min[mask0]).pow(2)
     neg_loss1 = torch.relu(neg_margin - d10min[mask1]).pow(2)
     neg_loss = (_mean(neg_loss0) + _mean(neg_loss1)) / 2
     return LossTerms(pos_loss + neg_loss, pos_loss, neg_loss)
+
+
+def _member(q: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
+    """``np.isin(q, sorted_keys)`` by binary search (the keys are sorted once per pair)."""
+    at = np.searchsorted(sorted_keys, q).clip(max=len(sorted_keys) - 1)
+    return sorted_keys[at] == q
 
 
 def _near(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
