@@ -96,7 +96,7 @@ def test_partner_rules_switch_and_default_is_the_paper():
         assert m.it.partner == rule
         with torch.no_grad():
             fp, fq = m(m.plan(a), m.plan(b))
-        assert torch.isfinite(fp).all()
+        assert torch.isfinite(fp).all() and torch.isfinite(fq).all()
     import pytest
 
     with pytest.raises(ValueError, match="it_partner"):
