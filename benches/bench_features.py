@@ -137,8 +137,7 @@ def main() -> None:
             "--device",
             args.device,
         ]
-        # as `import lahnet_rs` sets it when torch comes later (the worker imports torch first)
-        env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, "LAHNET_SPARSE": backend}
+        env = {**os.environ, "LAHNET_SPARSE": backend}
         out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env).stdout
         rows.append(json.loads(out.strip().splitlines()[-1]))
     print(

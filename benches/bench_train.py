@@ -13,12 +13,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import tempfile
 from pathlib import Path
-
-# What `import lahnet_rs` sets when it comes before torch (docs/performance.md).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch
 

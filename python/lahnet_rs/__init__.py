@@ -7,14 +7,7 @@ datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, `
 """
 
 import importlib
-import os
 from typing import Any
-
-# The Rust kernels (rayon) and torch's OpenMP share the cores; OpenMP threads spin after
-# every op and take them from rayon (measured on 2 cores: a 2.5 cm forward of the bundled
-# model in 175 ms spinning, 140 ms passive). Passive unless the user chose; it takes effect
-# only if torch is imported after this package (docs/performance.md).
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from . import gtlog, metrics
 from ._native import LahnetError, __version__
