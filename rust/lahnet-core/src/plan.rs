@@ -108,43 +108,81 @@ fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
 /// Builds the plan of one voxelised cloud (unique integer voxel coordinates).
 pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
     check(coords.as_slice(), params)?;
-    let table0 = CoordTable::new(&coords)?;
-    let occ = occupancy(&coords, params.conv1_kernel)?;
-    let conv1 = if params.conv1_map {
-        Some(submanifold(&coords, &table0, params.conv1_kernel)?)
-    } else {
-        None
-    };
+    // The occupancy mask and the level hierarchy are independent: built side by side (the
+    // hash tables are filled sequentially, so one task alone leaves a core idle).
+    let (occ, built) = rayon::join(
+        || occupancy(&coords, params.conv1_kernel),
+        || hierarchy(&coords, params),
+    );
+    let occ = occ?;
+    let Hierarchy {
+        tables,
+        coarse,
+        parents,
+        down,
+        conv1,
+    } = built?;
     let mut levels = vec![coords];
-    let mut tables = vec![table0];
-    let mut parents = Vec::new();
-    let mut down = Vec::new();
-    for l in 1..params.levels {
-        let (coarse, parent) = downsample(&levels[l - 1]);
-        down.push(strided(&levels[l - 1], &tables[l - 1], &coarse));
-        tables.push(CoordTable::new(&coarse)?);
-        levels.push(coarse);
-        parents.push(parent);
-    }
-    let sub3 = levels
-        .par_iter()
-        .zip(tables.par_iter())
-        .map(|(c, t)| submanifold(c, t, 3))
-        .collect::<Result<Vec<_>>>()?;
-    let windows = params
-        .windows
-        .iter()
-        .map(|&spec| level_windows(&levels[spec.level], spec, &params.partition))
-        .collect::<Result<Vec<_>>>()?;
+    levels.extend(coarse);
+    let (sub3, windows) = rayon::join(
+        || {
+            levels
+                .par_iter()
+                .zip(tables.par_iter())
+                .map(|(c, t)| submanifold(c, t, 3))
+                .collect::<Result<Vec<_>>>()
+        },
+        || {
+            params
+                .windows
+                .iter()
+                .map(|&spec| level_windows(&levels[spec.level], spec, &params.partition))
+                .collect::<Result<Vec<_>>>()
+        },
+    );
     Ok(Plan {
         coords: levels,
         parents,
         conv1,
         occupancy: occ,
-        sub3,
+        sub3: sub3?,
         down,
-        windows,
+        windows: windows?,
     })
+}
+
+/// Everything per level but the stride-1 maps and the windows.
+struct Hierarchy {
+    tables: Vec<CoordTable>,
+    coarse: Vec<Vec<Coord>>,
+    parents: Vec<Vec<u32>>,
+    down: Vec<KernelMap>,
+    conv1: Option<KernelMap>,
+}
+
+fn hierarchy(coords: &[Coord], params: &PlanParams) -> Result<Hierarchy> {
+    let table0 = CoordTable::new(coords)?;
+    let conv1 = if params.conv1_map {
+        Some(submanifold(coords, &table0, params.conv1_kernel)?)
+    } else {
+        None
+    };
+    let mut h = Hierarchy {
+        tables: vec![table0],
+        coarse: Vec::new(),
+        parents: Vec::new(),
+        down: Vec::new(),
+        conv1,
+    };
+    for l in 1..params.levels {
+        let fine: &[Coord] = if l == 1 { coords } else { &h.coarse[l - 2] };
+        let (coarse, parent) = downsample(fine);
+        h.down.push(strided(fine, &h.tables[l - 1], &coarse));
+        h.tables.push(CoordTable::new(&coarse)?);
+        h.coarse.push(coarse);
+        h.parents.push(parent);
+    }
+    Ok(h)
 }
 
 fn level_windows(coords: &[Coord], spec: WindowSpec, p: &PartitionParams) -> Result<PlanWindows> {
