@@ -82,3 +82,40 @@ proptest! {
         }
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// Sparse-convolution maps and buffers from arbitrary numbers: checked, never a panic or
+    /// an out-of-bounds read.
+    #[test]
+    fn spconv_takes_any_maps(
+        rows in prop::collection::vec(0u32..40, 0..60),
+        cols in prop::collection::vec(0u32..40, 0..60),
+        cuts in prop::collection::vec(0usize..70, 0..5),
+        n_rows in 0usize..45, n_cols in 0usize..45,
+        c_in in 0usize..5, c_out in 0usize..5, extra in 0usize..3,
+        words in 0usize..3,
+    ) {
+        use lahnet_core::spconv::{conv, occupancy_conv, occupancy_grad, weight_grad, Pairs};
+        let mut ptr = vec![0];
+        ptr.extend(cuts);
+        ptr.push(rows.len());
+        if let Ok(p) = Pairs::new(rows, cols, ptr, n_rows, n_cols) {
+            let vol = p.volume();
+            let x = vec![1.0f32; n_cols * c_in + extra];
+            let w = vec![0.5f32; vol * c_in * c_out];
+            let g = vec![1.0f32; n_rows * c_out];
+            if let Ok(out) = conv(&x, c_in, &w, c_out, &p) {
+                prop_assert_eq!(out.len(), n_rows * c_out);
+            }
+            let _ = weight_grad(&x, c_in, &g, c_out, &p);
+            let t = p.transposed();
+            let _ = conv(&g, c_out, &w, c_in, &t);
+        }
+        let bits = vec![u64::MAX; n_rows * words];
+        let w = vec![1.0f64; 27 * c_out];
+        let _ = occupancy_conv(&bits, words, &w, c_out);
+        let _ = occupancy_grad(&bits, words, &vec![0.0f64; n_rows * c_out], c_out, 27);
+    }
+}
