@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 CONFIGS = {
     "LAHNet": {},
@@ -56,23 +57,22 @@ def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> 
     plans = [model.plan(c) for c in coords]
     plan_s = time.perf_counter() - t
     n = sum(len(c) for c in coords)
-    fwd = math.inf
+
+    def best(net: Any) -> float:
+        """Best of ``repeats`` forwards after one warm-up."""
+        net(*plans)
+        out = math.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            net(*plans)
+            sync()
+            out = min(out, time.perf_counter() - t)
+        return out
+
     with torch.no_grad():
-        model(*plans)
-        for _ in range(repeats):
-            t = time.perf_counter()
-            model(*plans)
-            sync()
-            fwd = min(fwd, time.perf_counter() - t)
-    inf = math.inf
+        fwd = best(model)
     with torch.inference_mode():
-        folded = inference_model(model)
-        folded(*plans)
-        for _ in range(repeats):
-            t = time.perf_counter()
-            folded(*plans)
-            sync()
-            inf = min(inf, time.perf_counter() - t)
+        inf = best(inference_model(model))
     model.train()
     fb = math.inf
     for _ in range(repeats):

@@ -19,34 +19,6 @@ from pathlib import Path
 import numpy as np
 
 
-def open3d_register(src: np.ndarray, tgt: np.ndarray, v: float) -> np.ndarray:
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    clouds = []
-    for pts in (src, tgt):
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-        pc = pc.voxel_down_sample(v)
-        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-        f = reg.compute_fpfh_feature(
-            pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100)
-        )
-        clouds.append((pc, f))
-    res = reg.registration_ransac_based_on_feature_matching(
-        clouds[0][0],
-        clouds[1][0],
-        clouds[0][1],
-        clouds[1][1],
-        True,
-        2 * v,
-        reg.TransformationEstimationPointToPoint(False),
-        3,
-        [reg.CorrespondenceCheckerBasedOnDistance(2 * v)],
-        reg.RANSACConvergenceCriteria(50_000, 0.999),
-    )
-    return np.asarray(res.transformation)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[2] / "shared")
@@ -57,6 +29,7 @@ def main() -> None:
 
     import lahnet_rs as lr
     from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
+    from lahnet_rs.evaluate import open3d_fpfh_ransac
     from lahnet_rs.metrics import rre, rte
     from lahnet_rs.pipeline import model_voxel_size, resolve_model
 
@@ -81,7 +54,7 @@ def main() -> None:
             r = lr.register(p.source, p.target, model=model)
             ours.append(time.perf_counter() - t)
             t = time.perf_counter()
-            t_o3d = open3d_register(p.source, p.target, v)
+            t_o3d = open3d_fpfh_ransac(p.source, p.target, v)
             theirs.append(time.perf_counter() - t)
         a, b = float(np.median(ours)), float(np.median(theirs))
         ratios.append(a / b)

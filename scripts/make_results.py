@@ -122,15 +122,13 @@ def model_table(methods: dict[str, tuple[str, str]]) -> list[str]:
 def timing_table(real: Path, weights: str, repeats: int = 3) -> list[str]:
     """Whole pipeline (LAHNet + mutual matching + RANSAC) against Open3D FPFH + RANSAC on
     the same real pairs, median of ``repeats``."""
-    import open3d as o3d
-
     import lahnet_rs as lr
     from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
+    from lahnet_rs.evaluate import open3d_fpfh_ransac
 
     bench = ThreeDMatchBenchmark(str(real), "3DMatch", missing="skip")
     model = lr.load_model(weights)
     v = float(model.config.voxel_size or 0.025)
-    reg = o3d.pipelines.registration
     lines = [
         f"| pair | lahnet register (s) | Open3D FPFH + RANSAC (s) | lahnet / Open3D ({v} m) |",
         "|---|---|---|---|",
@@ -142,27 +140,7 @@ def timing_table(real: Path, weights: str, repeats: int = 3) -> list[str]:
             lr.register(p.source, p.target, model=model)
             ours.append(time.perf_counter() - t)
             t = time.perf_counter()
-            clouds = []
-            for pts in (p.source, p.target):
-                pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
-                pc = pc.voxel_down_sample(v)
-                pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * v, max_nn=30))
-                f = reg.compute_fpfh_feature(
-                    pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * v, max_nn=100)
-                )
-                clouds.append((pc, f))
-            reg.registration_ransac_based_on_feature_matching(
-                clouds[0][0],
-                clouds[1][0],
-                clouds[0][1],
-                clouds[1][1],
-                True,
-                2 * v,
-                reg.TransformationEstimationPointToPoint(False),
-                3,
-                [reg.CorrespondenceCheckerBasedOnDistance(2 * v)],
-                reg.RANSACConvergenceCriteria(50_000, 0.999),
-            )
+            open3d_fpfh_ransac(p.source, p.target, v)
             theirs.append(time.perf_counter() - t)
         a, b = float(np.median(ours)), float(np.median(theirs))
         lines.append(f"| {p.i}-{p.j} | {a:.2f} | {b:.2f} | {a / b:.2f}x |")

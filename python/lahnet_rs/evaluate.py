@@ -166,6 +166,42 @@ def fpfh_features(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndar
     return pts, np.ascontiguousarray(np.asarray(f.data).T, dtype=np.float32)
 
 
+def open3d_fpfh_ransac(
+    source: np.ndarray, target: np.ndarray, voxel: float, iterations: int = 50_000
+) -> np.ndarray:
+    """Open3D's own pipeline end to end, the timing baseline of ``register``: voxel
+    downsampling, normals (2 voxels), FPFH (5 voxels) and
+    ``registration_ransac_based_on_feature_matching`` (mutual filter, distance 2 voxels,
+    ``iterations``, confidence 0.999). Returns the (4, 4) source -> target transform."""
+    try:
+        import open3d as o3d
+    except ImportError:
+        raise ValueError("the Open3D baseline needs open3d: pip install open3d") from None
+    reg = o3d.pipelines.registration
+    clouds = []
+    for pts in (source, target):
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+        pc = pc.voxel_down_sample(voxel)
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+        f = reg.compute_fpfh_feature(
+            pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+        )
+        clouds.append((pc, f))
+    res = reg.registration_ransac_based_on_feature_matching(
+        clouds[0][0],
+        clouds[1][0],
+        clouds[0][1],
+        clouds[1][1],
+        True,
+        2 * voxel,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [reg.CorrespondenceCheckerBasedOnDistance(2 * voxel)],
+        reg.RANSACConvergenceCriteria(iterations, 0.999),
+    )
+    return np.asarray(res.transformation)
+
+
 class Features:
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg

@@ -333,6 +333,7 @@ class Trainer:
             self.device = torch.device("cpu")
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
+        self._cols: list[str] | None = None  # metrics.csv columns, read on first log
         torch.manual_seed(cfg.seed)  # initial weights: the same on every rank
         mcfg = {"seed": cfg.seed, "voxel_size": cfg.voxel_size, **cfg.model}
         if cfg.init_weights:  # fine-tuning: the saved architecture, its weights
@@ -446,7 +447,12 @@ class Trainer:
 
     def _columns(self, path: Path) -> list[str]:
         """The log's columns: an existing file's header (a resumed run keeps its layout),
-        else the fixed ones plus this model's diagnostics."""
+        else the fixed ones plus this model's diagnostics. Read once per run."""
+        if self._cols is None:
+            self._cols = self._read_columns(path)
+        return self._cols
+
+    def _read_columns(self, path: Path) -> list[str]:
         if path.is_file():
             with open(path, newline="") as f:
                 header = next(csv.reader(f), None)

@@ -90,10 +90,10 @@ class ResUNet(nn.Module):
 
     def forward(self, plan: BatchPlan, hook: Hook | None = None) -> torch.Tensor:
         # FCGF's input features are ones: the first stage needs only the occupancy mask.
-        x = plan.occupancy.bits
+        x: torch.Tensor | None = None
         skips: list[torch.Tensor] = []
         for level, stage in enumerate(self.enc):
-            if level == 0:
+            if x is None:
                 s = stage.forward_ones(plan.occupancy, plan.sub3[0])
             else:
                 s = stage(x, plan.down[level - 1], plan.sub3[level])

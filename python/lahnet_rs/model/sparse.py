@@ -130,7 +130,7 @@ def _native_map(kmap: KernelMap) -> Any:
         cmap = _native.conv_map(
             _np(kmap.input) if isinstance(kmap.input, torch.Tensor) else kmap.input,
             _np(kmap.output) if isinstance(kmap.output, torch.Tensor) else kmap.output,
-            torch.tensor(kmap.ptr, dtype=torch.int64).numpy(),
+            np.asarray(kmap.ptr, dtype=np.int64),
             kmap.n_in,
             kmap.n_out,
         )

@@ -197,7 +197,9 @@ fn build(
     }
 }
 
-fn split_ranges<'a>(buf: &'a mut [u32], ptr: &[usize]) -> Vec<&'a mut [u32]> {
+/// `buf` cut at the offsets `ptr` (ascending, from 0 to `buf.len()`): one mutable slice
+/// per range, so parallel tasks can each fill their own.
+pub(crate) fn split_ranges<'a, T>(buf: &'a mut [T], ptr: &[usize]) -> Vec<&'a mut [T]> {
     let mut parts = Vec::with_capacity(ptr.len() - 1);
     let mut rest = buf;
     for w in ptr.windows(2) {
@@ -297,7 +299,7 @@ pub fn occupancy(coords: &[Coord], kernel_size: usize) -> Result<Vec<u64>> {
     // column once with a pointer that only moves forward (both runs ascend in z).
     let mut sorted_bits = vec![0u64; n * words];
     let bounds: Vec<usize> = starts.iter().map(|&s| s * words).collect();
-    let mut slices = split_u64(&mut sorted_bits, &bounds);
+    let mut slices = split_ranges(&mut sorted_bits, &bounds);
     slices.par_iter_mut().enumerate().for_each(|(ci, out)| {
         let head = heads[ci];
         let run = &zs[starts[ci]..starts[ci + 1]];
@@ -382,8 +384,8 @@ pub fn concat_grouped(
     let mut input = vec![0i64; total];
     let mut output = vec![0i64; total];
     let bounds: Vec<usize> = ptr.iter().map(|&v| v as usize).collect();
-    let ins = split_i64(&mut input, &bounds);
-    let outs = split_i64(&mut output, &bounds);
+    let ins = split_ranges(&mut input, &bounds);
+    let outs = split_ranges(&mut output, &bounds);
     ins.into_par_iter()
         .zip(outs.into_par_iter())
         .enumerate()
@@ -399,28 +401,6 @@ pub fn concat_grouped(
             }
         });
     Ok((input, output, ptr))
-}
-
-fn split_u64<'a>(buf: &'a mut [u64], ptr: &[usize]) -> Vec<&'a mut [u64]> {
-    let mut parts = Vec::with_capacity(ptr.len() - 1);
-    let mut rest = buf;
-    for w in ptr.windows(2) {
-        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
-        parts.push(head);
-        rest = tail;
-    }
-    parts
-}
-
-fn split_i64<'a>(buf: &'a mut [i64], ptr: &[usize]) -> Vec<&'a mut [i64]> {
-    let mut parts = Vec::with_capacity(ptr.len() - 1);
-    let mut rest = buf;
-    for w in ptr.windows(2) {
-        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
-        parts.push(head);
-        rest = tail;
-    }
-    parts
 }
 
 #[cfg(test)]

@@ -14,6 +14,7 @@
 //! ascending, pairs in order), so results do not depend on the number of threads.
 
 use crate::error::{invalid, Result};
+use crate::kernel_map::split_ranges;
 use rayon::prelude::*;
 
 /// Output rows per task.
@@ -107,8 +108,8 @@ impl Pairs {
 
     fn sort_by_row(&mut self) {
         let ptr = &self.ptr;
-        let mut rows = split(&mut self.rows, ptr);
-        let mut cols = split(&mut self.cols, ptr);
+        let mut rows = split_ranges(&mut self.rows, ptr);
+        let mut cols = split_ranges(&mut self.cols, ptr);
         rows.par_iter_mut()
             .zip(cols.par_iter_mut())
             .for_each(|(r, c)| {
@@ -133,17 +134,6 @@ impl Pairs {
         let hi = lo + seg[lo..].partition_point(|&r| (r as usize) < r1);
         (s + lo, s + hi)
     }
-}
-
-fn split<'a>(buf: &'a mut [u32], ptr: &[usize]) -> Vec<&'a mut [u32]> {
-    let mut parts = Vec::with_capacity(ptr.len() - 1);
-    let mut rest = buf;
-    for w in ptr.windows(2) {
-        let (head, tail) = rest.split_at_mut(w[1] - w[0]);
-        parts.push(head);
-        rest = tail;
-    }
-    parts
 }
 
 /// The float types the kernels run on.
@@ -173,55 +163,37 @@ pub trait Real: Copy + Send + Sync + PartialEq + std::ops::AddAssign + 'static {
     );
 }
 
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline(always)]
-    fn fma(self, a: Self, b: Self) -> Self {
-        self.mul_add(a, b)
-    }
-    unsafe fn gemm(
-        m: usize,
-        k: usize,
-        n: usize,
-        a: *const f32,
-        rsa: isize,
-        csa: isize,
-        b: *const f32,
-        rsb: isize,
-        csb: isize,
-        beta: f32,
-        c: *mut f32,
-        rsc: isize,
-    ) {
-        matrixmultiply::sgemm(m, k, n, 1.0, a, rsa, csa, b, rsb, csb, beta, c, rsc, 1)
-    }
+macro_rules! real {
+    ($t:ty, $gemm:path) => {
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            #[inline(always)]
+            fn fma(self, a: Self, b: Self) -> Self {
+                self.mul_add(a, b)
+            }
+            unsafe fn gemm(
+                m: usize,
+                k: usize,
+                n: usize,
+                a: *const $t,
+                rsa: isize,
+                csa: isize,
+                b: *const $t,
+                rsb: isize,
+                csb: isize,
+                beta: $t,
+                c: *mut $t,
+                rsc: isize,
+            ) {
+                $gemm(m, k, n, 1.0, a, rsa, csa, b, rsb, csb, beta, c, rsc, 1)
+            }
+        }
+    };
 }
 
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    #[inline(always)]
-    fn fma(self, a: Self, b: Self) -> Self {
-        self.mul_add(a, b)
-    }
-    unsafe fn gemm(
-        m: usize,
-        k: usize,
-        n: usize,
-        a: *const f64,
-        rsa: isize,
-        csa: isize,
-        b: *const f64,
-        rsb: isize,
-        csb: isize,
-        beta: f64,
-        c: *mut f64,
-        rsc: isize,
-    ) {
-        matrixmultiply::dgemm(m, k, n, 1.0, a, rsa, csa, b, rsb, csb, beta, c, rsc, 1)
-    }
-}
+real!(f32, matrixmultiply::sgemm);
+real!(f64, matrixmultiply::dgemm);
 
 fn check_sizes(x: usize, c_in: usize, n: usize, what: &str) -> Result<()> {
     if c_in == 0 {
@@ -238,11 +210,11 @@ fn check_sizes(x: usize, c_in: usize, n: usize, what: &str) -> Result<()> {
 /// `out[r] = Σ_{pairs (r, c) of offset k} x[c] · w[k]` for `x` (n_cols, c_in) and `w`
 /// (volume, c_in, c_out), row-major; returns (n_rows, c_out).
 pub fn conv<T: Real>(x: &[T], c_in: usize, w: &[T], c_out: usize, pairs: &Pairs) -> Result<Vec<T>> {
-    check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
-    check_sizes(w.len(), c_in * c_out.max(1), pairs.volume(), "weights")?;
     if c_out == 0 {
         return invalid("channel counts must be positive");
     }
+    check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
+    check_sizes(w.len(), c_in * c_out, pairs.volume(), "weights")?;
     let mut out = vec![T::ZERO; pairs.n_rows * c_out];
     let job = Conv {
         x,

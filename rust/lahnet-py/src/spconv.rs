@@ -62,19 +62,15 @@ impl ConvMap {
     }
 }
 
-/// int64 indices as u32 (range-checked again by `Pairs::new`).
-fn indices(a: &PyReadonlyArray1<'_, i64>, n: usize, what: &str) -> PyResult<Vec<u32>> {
+/// int64 indices as u32; their range is checked by `Pairs::new`.
+fn indices(a: &PyReadonlyArray1<'_, i64>, what: &str) -> PyResult<Vec<u32>> {
     let s = a
         .as_slice()
         .map_err(|_| PyValueError::new_err(format!("{what} must be contiguous")))?;
-    let bad = |i: i64| i < 0 || i as u64 >= n as u64;
-    if let Some(p) = s.iter().position(|&i| bad(i)) {
-        return Err(PyValueError::new_err(format!(
-            "{what} index {} at pair {p} is outside 0..{n}",
-            s[p]
-        )));
-    }
-    Ok(s.iter().map(|&i| i as u32).collect())
+    s.iter()
+        .map(|&i| u32::try_from(i))
+        .collect::<Result<_, _>>()
+        .map_err(|_| PyValueError::new_err(format!("{what} holds an index outside 0..2^32")))
 }
 
 /// Copies and checks a kernel map: `input`/`output` (P,) int64, `ptr` (volume + 1,) int64.
@@ -87,8 +83,8 @@ pub fn conv_map(
     n_in: usize,
     n_out: usize,
 ) -> PyResult<ConvMap> {
-    let input = indices(&input, n_in, "kernel map input")?;
-    let output = indices(&output, n_out, "kernel map output")?;
+    let input = indices(&input, "kernel map input")?;
+    let output = indices(&output, "kernel map output")?;
     let ptr: Vec<i64> = ptr
         .as_slice()
         .map_err(|_| PyValueError::new_err("ptr must be contiguous"))?
