@@ -157,7 +157,7 @@ def main() -> None:
         "--extra", action="append", default=[], help="LABEL=WEIGHTS: another model's rows"
     )
     ap.add_argument("--out", default="results")
-    ap.add_argument("--doc", default="docs/RESULTS.md")
+    ap.add_argument("--doc", default="python/lahnet_rs/docs/RESULTS.md")
     ap.add_argument("--points", default="5000,2500,1000,500,250")
     ap.add_argument("--default-label", help="label of the default weights' rows")
     args = ap.parse_args()

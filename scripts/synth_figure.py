@@ -17,7 +17,7 @@ from lahnet_rs.plots import registration_overlay
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--out", type=Path, default=Path("docs/synth_pair.png"))
+    ap.add_argument("--out", type=Path, default=Path("python/lahnet_rs/docs/synth_pair.png"))
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         synth_indoor(d, 1, overlap=(0.4, 0.7), seed=args.seed)

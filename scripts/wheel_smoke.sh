@@ -39,4 +39,7 @@ print(f"wheel smoke: register RRE {err[0]:.2f} deg, RTE {err[1]:.3f} m, reliable
 assert err[0] < 5 and err[1] < 0.1
 PY
 PATH="$venv/bin:/usr/bin:/bin" "$venv/bin/lahnet" --help >/dev/null
+# the documentation ships in the wheel, figures included
+PATH="$venv/bin:/usr/bin:/bin" "$venv/bin/lahnet" docs evaluation | grep -q "^# Registration"
+test -f "$(dirname "$(PATH="$venv/bin:/usr/bin:/bin" "$venv/bin/lahnet" docs evaluation --path)")/overlay.png"
 echo "wheel smoke test passed: $(basename "$wheel")"

@@ -67,3 +67,30 @@ def test_shipped_configs_load_by_name():
     assert find_config("configs/dev-finetune.yaml") == find_config("dev-finetune")
     with pytest.raises(ValueError, match="shipped configs"):
         find_config("no-such-config")
+
+
+def test_docs_ship_with_the_package(capsys):
+    """`lahnet docs` reads the pages inside the package; the README links to no file."""
+    import re
+    from pathlib import Path
+
+    from lahnet_rs.docs_index import pages
+
+    names = pages()
+    assert {"evaluation", "training", "errors", "results", "model-card"} <= set(names)
+    assert main(["docs"]) == 0
+    assert "evaluation" in capsys.readouterr().out
+    assert main(["docs", "Evaluation"]) == 0
+    assert capsys.readouterr().out == names["evaluation"].read_text(encoding="utf-8")
+    assert main(["docs", "errors", "--path"]) == 0
+    assert Path(capsys.readouterr().out.strip()) == names["errors"]
+    assert main(["docs", "no-such-page"]) == 2
+    assert "pages: datasets" in capsys.readouterr().err
+    # every figure a page shows lies beside it, so the installed pages are whole
+    for path in names.values():
+        for target in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", path.read_text(encoding="utf-8")):
+            assert (path.parent / target).is_file(), f"{path.name} shows missing {target}"
+    readme = Path(__file__).resolve().parents[1] / "README.md"
+    if readme.is_file():  # a source checkout: links there must not be relative paths
+        links = re.findall(r"\]\(([^)]+)\)", readme.read_text(encoding="utf-8"))
+        assert all(re.match(r"https?://", t) for t in links), links

@@ -1,5 +1,5 @@
 """lahnet: register 3D point clouds with learned LAHNet descriptors (demo, synth, register,
-evaluate, train)."""
+evaluate, train, docs)."""
 
 from __future__ import annotations
 
@@ -269,6 +269,20 @@ def evaluate_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def docs_command(args: argparse.Namespace) -> int:
+    """Print a bundled documentation page (or, without a name, the list of pages)."""
+    from .docs_index import page, pages, summary
+
+    if args.name is None:
+        for name, path in pages().items():
+            print(f"{name:<14} {summary(path)}")
+        print("\nlahnet docs NAME prints a page; --path prints where it is (figures lie beside it)")
+        return 0
+    path = page(args.name)
+    print(path if args.path else path.read_text(encoding="utf-8"), end="\n" if args.path else "")
+    return 0
+
+
 def train_command(args: argparse.Namespace) -> int:
     """Train a model; see lahnet_rs.train."""
     from .train import train
@@ -404,6 +418,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     add_arguments(p)
     p.set_defaults(func=train_command)
+    p = sub.add_parser(
+        "docs", formatter_class=fmt, help="print the documentation bundled with the package"
+    )
+    p.add_argument("name", nargs="?", help="page (evaluation, training, ...); none: list them")
+    p.add_argument("--path", action="store_true", help="print the page's file path instead")
+    p.set_defaults(func=docs_command)
     return parser
 
 
