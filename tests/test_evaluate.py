@@ -168,6 +168,19 @@ def test_fpfh_baseline_on_real_pairs(bench_dir: Path, real_dir: Path, tmp_path: 
     assert s is not None and s["by_points"]["5000"]["mean_std"]["rr"][0] > 0.4
 
 
+def test_fpfh_uses_the_weights_voxel_size(tmp_path: Path) -> None:
+    from lahnet_rs.pipeline import model_voxel_size
+
+    """`--method fpfh` is compared with `lahnet evaluate` on the same voxels by default."""
+    learned = EvalConfig(data_root=str(tmp_path), out=str(tmp_path / "a"))
+    fpfh = EvalConfig(data_root=str(tmp_path), out=str(tmp_path / "b"), method="fpfh")
+    assert fpfh.voxel_size == learned.voxel_size == model_voxel_size("default") == 0.05
+    kitti = EvalConfig(
+        data_root=str(tmp_path), out=str(tmp_path / "c"), method="fpfh", benchmark="KITTI"
+    )
+    assert kitti.voxel_size == 0.3
+
+
 def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "lahnet_rs.cli", *args], capture_output=True, text=True, timeout=300

@@ -43,7 +43,7 @@ class EvalConfig:
     benchmarks_dir: str | None = None
     method: str = "lahnet"  # lahnet (weights) | fpfh (Open3D)
     weights: str = "default"
-    voxel_size: float | None = None  # 0.025 indoors, 0.3 on KITTI
+    voxel_size: float | None = None  # the weights' (FPFH too), else 0.025; FPFH on KITTI 0.3
     num_points: tuple[int, ...] = NUM_POINTS
     tau1: float = 0.1
     tau2: float = 0.05
@@ -87,7 +87,9 @@ class EvalConfig:
             raise ValueError(f"shard must be i/n with 0 <= i < n, got {i}/{n}")
         if self.voxel_size is None:
             fallback = 0.3 if self.benchmark == "KITTI" else 0.025
-            if self.method == "lahnet":
+            # FPFH indoors at the weights' resolution too, so `--method fpfh` is compared
+            # with `lahnet evaluate` on the same voxels (it used to fall back to 2.5 cm).
+            if self.method == "lahnet" or self.benchmark != "KITTI":
                 from .pipeline import model_voxel_size
 
                 self.voxel_size = model_voxel_size(self.weights, fallback)
