@@ -22,38 +22,58 @@ def _scene(rng: np.random.Generator, k: int, outliers: float):
     return src, tgt, np.stack([np.arange(k)] * 2, 1), gt
 
 
-def _refit(src, tgt, corr, h, distance, rounds):
-    """The refinement of ransac.rs::finish with the reference Kabsch."""
+def _refit(src, tgt, corr, h, distance, rounds, weighted):
+    """The refinement of ransac.rs::finish with the reference Kabsch: plain (rounds + 1
+    unweighted refits) or SC²-PCR's (weights 1 / (1 + (r / d)^2), until the count settles)."""
     p = src[corr[:, 0]].astype(np.float64)
     q = tgt[corr[:, 1]].astype(np.float64)
 
-    def inl(t):
-        return np.linalg.norm(p @ t[:3, :3].T + t[:3, 3] - q, axis=1) < distance
+    def res(t):
+        return np.linalg.norm(p @ t[:3, :3].T + t[:3, 3] - q, axis=1)
 
-    keep = inl(h)
-    for _ in range(rounds + 1):
-        t = reference.weighted_kabsch(p[keep], q[keep], np.ones(int(keep.sum())))
-        if t is None or inl(t).sum() < 3:
+    keep = res(h) < distance
+    for _ in range(rounds if weighted else rounds + 1):
+        w = 1.0 / (1.0 + (res(h)[keep] / distance) ** 2) if weighted else np.ones(keep.sum())
+        t = reference.weighted_kabsch(p[keep], q[keep], w)
+        if t is None or (res(t) < distance).sum() < 3:
             break
-        h, keep = t, inl(t)
+        settled = weighted and (res(t) < distance).sum() == keep.sum()
+        h, keep = t, res(t) < distance
+        if settled:
+            break
     return h, keep
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("outliers", [0.5, 0.8])
-def test_equals_the_numpy_reference(seed, outliers):
+@pytest.mark.parametrize("weighted", [False, True])
+def test_equals_the_numpy_reference(seed, outliers, weighted):
     rng = np.random.default_rng(seed)
     src, tgt, corr, _ = _scene(rng, 240, outliers)
     kw = dict(distance=0.08, compat_distance=0.06, nms_radius=0.15, k1=12, k2=8)
-    got = lr.sc2(src, tgt, corr, **kw, refine_rounds=2)
+    rounds = 6 if weighted else 2
+    got = lr.sc2(src, tgt, corr, **kw, refine_rounds=rounds, weighted_refit=weighted)
     want = reference.sc2(src, tgt, corr, **kw)
     assert list(got.seeds) == want["seeds"]
     assert got.consensus == want["consensus"]
     assert got.best == want["best"]
     assert got.iterations == len(want["seeds"])
-    h, keep = _refit(src, tgt, corr, want["hypotheses"][want["best"]], 0.08, 2)
+    h, keep = _refit(src, tgt, corr, want["hypotheses"][want["best"]], 0.08, rounds, weighted)
     np.testing.assert_allclose(got.transform, h, atol=1e-6)
     np.testing.assert_array_equal(got.inliers, keep)
+
+
+def test_weighted_refit_is_more_precise_under_noise():
+    """SC²-PCR's weighting pulls the fit towards the low-residual inliers."""
+    errs = {False: [], True: []}
+    for seed in range(6):
+        rng = np.random.default_rng(10 + seed)
+        src, tgt, corr, gt = _scene(rng, 400, 0.5)
+        tgt[: len(tgt) // 2] += rng.normal(0, 0.03, (len(tgt) // 2, 3)).astype(np.float32)
+        for w in errs:
+            t = lr.sc2(src, tgt, corr, distance=0.1, weighted_refit=w).transform
+            errs[w].append(np.linalg.norm(t[:3, 3] - gt[:3, 3]))
+    assert np.mean(errs[True]) <= np.mean(errs[False])
 
 
 def test_compatibility_matches_the_reference_bit_for_bit():

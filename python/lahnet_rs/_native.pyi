@@ -69,6 +69,7 @@ def sc2(
     k2: int,
     power_iterations: int,
     refine_rounds: int,
+    weighted_refit: bool,
 ) -> tuple[
     tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool],
     npt.NDArray[np.int64],

@@ -101,7 +101,8 @@ def sc2(
     k1: int = 30,
     k2: int = 20,
     power_iterations: int = 10,
-    refine_rounds: int = 3,
+    refine_rounds: int = 20,
+    weighted_refit: bool = True,
 ) -> Sc2Result:
     """Spatial-compatibility estimation (SC²-PCR style; docs/estimation.md) on (K, 2)
     correspondences ``(source, target)``.
@@ -112,8 +113,14 @@ def sc2(
     ``distance``), at most ``seed_ratio * K``; each seed grows a two-stage consensus set by
     second-order compatibility (``k1``, then ``k2`` members), fitted by weighted Kabsch;
     the hypothesis with the most inliers (residual < ``distance``) wins and is refitted
-    ``refine_rounds`` times. Deterministic, no random choice; at most 40 000 correspondences.
+    on its inliers by SC²-PCR's post refinement (``weighted_refit``): each inlier weighted by
+    ``1 / (1 + (r / distance)^2)`` of its residual, at most ``refine_rounds`` times, until the
+    inlier count stops changing; ``weighted_refit=False`` refits unweighted ``refine_rounds``
+    + 1 times, as :func:`ransac` does. Deterministic, no random choice; at most 40 000
+    correspondences.
     """
+    if not isinstance(weighted_refit, bool):
+        raise TypeError(f"weighted_refit must be True or False, got {weighted_refit!r}")
     s, t = as_points(src_points, "src_points"), as_points(tgt_points, "tgt_points")
     corr = as_correspondences(correspondences)
     if len(corr) < 3:
@@ -131,6 +138,7 @@ def sc2(
         integer(k2, "k2", minimum=3, maximum=1000),
         integer(power_iterations, "power_iterations", minimum=1, maximum=1000),
         integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
+        weighted_refit,
     )
     return Sc2Result(*out, seeds=seeds, consensus=[list(x) for x in sets], best=best)
 

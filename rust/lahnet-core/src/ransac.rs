@@ -9,7 +9,7 @@
 use crate::error::{invalid, Result};
 use crate::points::Point;
 use crate::rng::SplitMix64;
-use crate::se3::{kabsch, Rigid};
+use crate::se3::{kabsch, kabsch_weighted, Rigid};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
@@ -262,7 +262,7 @@ pub fn ransac(
     let Some((_, _, h)) = best else {
         return Ok(failure(n, drawn));
     };
-    Ok(finish(&pairs, h, prm.distance, prm.refine_rounds, drawn))
+    Ok(finish(&pairs, h, prm.distance, prm.refine_rounds, drawn, Refit::Plain))
 }
 
 /// The result of an estimator that found no hypothesis.
@@ -277,35 +277,54 @@ pub(crate) fn failure(n: usize, iterations: usize) -> RansacResult {
     }
 }
 
-/// `refine_rounds` of "inliers of `h`, least-squares refit", then the result of the best.
+/// How the winning hypothesis is refit on its inliers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refit {
+    /// `refine_rounds` least-squares refits on the inliers (Open3D's and FCGF's RANSAC).
+    Plain,
+    /// SC²-PCR's post refinement: up to `refine_rounds` refits, each inlier weighted by
+    /// `1 / (1 + (r / distance)^2)` of its residual, until the inlier count stops changing.
+    Weighted,
+}
+
+/// `refine_rounds` of "inliers of `h`, refit" (see [`Refit`]), then the result of the best.
 pub(crate) fn finish(
     pairs: &Pairs,
     mut h: Rigid,
     distance: f64,
     refine_rounds: usize,
     iterations: usize,
+    refit: Refit,
 ) -> RansacResult {
     let n = pairs.len();
     let mut inliers = pairs.inliers(&h, distance);
-    for _ in 0..=refine_rounds {
-        let (p, q): (Vec<_>, Vec<_>) = pairs
-            .p
-            .iter()
-            .zip(&pairs.q)
-            .zip(&inliers)
-            .filter(|(_, &keep)| keep)
-            .map(|((p, q), _)| (*p, *q))
-            .unzip();
-        match kabsch(&p, &q) {
-            Some(refit) => {
-                let next = pairs.inliers(&refit, distance);
-                if next.iter().filter(|&&x| x).count() < 3 {
-                    break;
-                }
-                h = refit;
-                inliers = next;
-            }
-            None => break,
+    let rounds = match refit {
+        Refit::Plain => refine_rounds + 1,
+        Refit::Weighted => refine_rounds,
+    };
+    for _ in 0..rounds {
+        let (mut p, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
+        for ((a, b), _) in pairs.p.iter().zip(&pairs.q).zip(&inliers).filter(|(_, &k)| k) {
+            let r = (h.apply(a) - b).norm() / distance;
+            p.push(*a);
+            q.push(*b);
+            w.push(1.0 / (1.0 + r * r));
+        }
+        let fit = match refit {
+            Refit::Plain => kabsch(&p, &q),
+            Refit::Weighted => kabsch_weighted(&p, &q, &w),
+        };
+        let Some(fit) = fit else { break };
+        let next = pairs.inliers(&fit, distance);
+        let count = next.iter().filter(|&&x| x).count();
+        if count < 3 {
+            break;
+        }
+        let settled = refit == Refit::Weighted && count == p.len();
+        h = fit;
+        inliers = next;
+        if settled {
+            break;
         }
     }
     let residuals: Vec<f64> = pairs

@@ -23,6 +23,7 @@
 use crate::error::{invalid, Error, Result};
 use crate::points::Point;
 use crate::ransac::{check_correspondences, failure, finish, Pairs, RansacResult};
+pub use crate::ransac::Refit;
 use crate::se3::kabsch_weighted;
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -49,6 +50,8 @@ pub struct Sc2Params {
     pub power_iterations: usize,
     /// Rounds of "inliers, then refit" on the best hypothesis.
     pub refine_rounds: usize,
+    /// How those refits weigh the inliers.
+    pub refit: Refit,
 }
 
 impl Default for Sc2Params {
@@ -61,7 +64,8 @@ impl Default for Sc2Params {
             k1: 30,
             k2: 20,
             power_iterations: 10,
-            refine_rounds: 3,
+            refine_rounds: 20,
+            refit: Refit::Weighted,
         }
     }
 }
@@ -477,6 +481,7 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
             prm.distance,
             prm.refine_rounds,
             hyps.len(),
+            prm.refit,
         ),
         None => failure(k, hyps.len()),
     };

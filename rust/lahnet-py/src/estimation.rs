@@ -5,7 +5,7 @@ use crate::errors::run;
 use lahnet_core::knn::{self as search, Transform};
 use lahnet_core::matching::{self, Features};
 use lahnet_core::ransac::{self as core_ransac, RansacParams};
-use lahnet_core::sc2::{self as core_sc2, Sc2Params};
+use lahnet_core::sc2::{self as core_sc2, Refit, Sc2Params};
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -193,9 +193,15 @@ pub fn sc2<'py>(
     k2: usize,
     power_iterations: usize,
     refine_rounds: usize,
+    weighted_refit: bool,
 ) -> PyResult<Sc2Out<'py>> {
     let (s, t) = (points(&src)?, points(&tgt)?);
     let corr = pairs(&correspondences)?;
+    let refit = if weighted_refit {
+        Refit::Weighted
+    } else {
+        Refit::Plain
+    };
     let prm = Sc2Params {
         distance,
         compat_distance,
@@ -205,6 +211,7 @@ pub fn sc2<'py>(
         k2,
         power_iterations,
         refine_rounds,
+        refit,
     };
     let out = run(py, move || core_sc2::sc2(&s, &t, &corr, &prm))?;
     Ok((
