@@ -347,3 +347,40 @@ def test_warm_start_adds_transformers_to_fcgf_weights(tmp_path) -> None:
         torch.testing.assert_close(g, w)
     with pytest.raises(ValueError, match="do not fit"):
         warm_start(str(tmp_path / "fcgf"), {"channels": [16, 32, 64, 128]})
+
+
+def test_transformer_optimiser_switches(data: Path, tmp_path: Path, one_torch_thread) -> None:
+    """transformer_lr_scale puts the GT/IT blocks in their own group; warmup_steps ramps the
+    logged and applied rate linearly; grad_clip bounds the gradient's global norm."""
+    from lahnet_rs.train import param_groups
+
+    full = dict(TINY, group_transformer=True, interaction_transformer=True)
+    cfg = config(data, tmp_path / "s", model=full, lr=1e-3, transformer_lr_scale=0.1)
+    t = Trainer(cfg)
+    back, tr = t.opt.param_groups
+    assert back["lr"] == 1e-3 and tr["lr"] == pytest.approx(1e-4)
+    names = {id(p): n for n, p in t.model.named_parameters()}
+    assert all(names[id(p)].startswith(("gt.", "it.")) for p in tr["params"])
+    assert len(back["params"]) + len(tr["params"]) == len(list(t.model.parameters()))
+    bare = dict(TINY, group_transformer=False, interaction_transformer=False)
+    fcgf = config(data, tmp_path / "f", model=bare, transformer_lr_scale=0.1)  # one group
+    assert len(param_groups(Trainer(fcgf).model, fcgf)) == 1
+
+    w = config(data, tmp_path / "w", lr=1e-3, warmup_steps=3, epochs=2, max_steps_per_epoch=2)
+    Trainer(w).fit()
+    rows = np.genfromtxt(tmp_path / "w" / "metrics.csv", delimiter=",", names=True)
+    lrs = rows["lr"][~np.isnan(rows["loss"])]  # 2 steps per epoch, gamma 0.99 per epoch
+    np.testing.assert_allclose(lrs, np.array([1 / 3, 2 / 3, 0.99, 0.99]) * 1e-3)
+
+    seen = []
+    clip = Trainer(config(data, tmp_path / "c", grad_clip=1e-3, epochs=1, max_steps_per_epoch=1))
+
+    def spy(opt, args, kwargs):
+        g = torch.cat([p.grad.flatten() for p in clip.model.parameters() if p.grad is not None])
+        seen.append(float(g.norm()))
+
+    clip.opt.register_step_pre_hook(spy)
+    clip.fit()
+    assert seen and seen[0] <= 1e-3 * (1 + 1e-4)
+    with pytest.raises(ValueError, match="grad_clip"):
+        config(data, tmp_path, grad_clip=-1.0)

@@ -309,8 +309,26 @@ def warm_start(init: str, overrides: dict[str, Any]) -> LAHNet:
     return model
 
 
+TRANSFORMER_PREFIXES = ("gt.", "it.")  # the Group and Interaction Transformer blocks
+
+
+def param_groups(model: torch.nn.Module, cfg: TrainConfig) -> list[dict[str, Any]]:
+    """One group at ``lr``, or with ``transformer_lr_scale`` != 1 the backbone at ``lr`` and
+    the transformer blocks at ``lr * transformer_lr_scale`` (in that order, which the
+    checkpoint's optimiser state follows)."""
+    named = list(model.named_parameters())
+    tr = [p for n, p in named if n.startswith(TRANSFORMER_PREFIXES)]
+    if cfg.transformer_lr_scale == 1.0 or not tr:
+        return [{"params": [p for _, p in named], "lr": cfg.lr}]
+    rest = [p for n, p in named if not n.startswith(TRANSFORMER_PREFIXES)]
+    return [
+        {"params": rest, "lr": cfg.lr},
+        {"params": tr, "lr": cfg.lr * cfg.transformer_lr_scale},
+    ]
+
+
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.Optimizer:
-    params, lr, wd = model.parameters(), cfg.lr, cfg.weight_decay
+    params, lr, wd = param_groups(model, cfg), cfg.lr, cfg.weight_decay
     if cfg.optimizer == "sgd":
         return torch.optim.SGD(params, lr=lr, momentum=cfg.momentum, weight_decay=wd)
     opt = torch.optim.Adam if cfg.optimizer == "adam" else torch.optim.AdamW
@@ -403,8 +421,17 @@ class Trainer:
             )
         loss = torch.stack([t.loss for t in terms]).mean()
         self.scaler.scale(loss).backward()
+        if cfg.grad_clip > 0:
+            self.scaler.unscale_(self.opt)
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+        base = self.sched.get_last_lr()
+        warm = self._warmup(epoch, step)
+        for g, lr in zip(self.opt.param_groups, base, strict=True):
+            g["lr"] = lr * warm
         self.scaler.step(self.opt)
         self.scaler.update()
+        for g, lr in zip(self.opt.param_groups, base, strict=True):
+            g["lr"] = lr  # the epoch scheduler multiplies the stored rate, not the warm one
         out = torch.stack(
             [
                 loss.detach(),
@@ -544,7 +571,7 @@ class Trainer:
                     {
                         "epoch": epoch,
                         "step": self._global_step(epoch, k),
-                        "lr": self.sched.get_last_lr()[0],
+                        "lr": self.sched.get_last_lr()[0] * self._warmup(epoch, k),
                         "pairs_per_s": rate,
                         "time": time.time(),
                         **m,
@@ -581,6 +608,12 @@ class Trainer:
                     self._save(BEST)
             self._save(CHECKPOINT)
         return self.export()
+
+    def _warmup(self, epoch: int, k: int) -> float:
+        """Linear warm-up factor of step ``k`` of ``epoch``: (n + 1) / warmup_steps."""
+        n = self._global_step(epoch, k)
+        w = self.cfg.warmup_steps
+        return 1.0 if w <= 0 or n >= w else (n + 1) / w
 
     def _global_step(self, epoch: int, k: int) -> int:
         per = len(self.dataset) // self.cfg.batch_size

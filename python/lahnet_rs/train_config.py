@@ -39,6 +39,13 @@ class TrainConfig:
     momentum: float = 0.8
     weight_decay: float = 1e-4
     gamma: float = 0.99
+    # Attention-specific optimisation (defaults keep FCGF's recipe): the transformer blocks'
+    # learning rate as a multiple of lr (PTv3 trains its attention at 0.1x, GeoTransformer-
+    # style pipelines at 1e-4 overall), a linear warm-up over the first steps, and gradient
+    # clipping by global norm (RegTR 0.1, CAST 0.5, Swin 5.0); 0 switches either off.
+    transformer_lr_scale: float = 1.0
+    warmup_steps: int = 0
+    grad_clip: float = 0.0
     voxel_size: float = 0.025
     rotation_deg: float = 180.0
     positive_radius: float = 1.5
@@ -98,6 +105,7 @@ _INT_RANGES: dict[str, tuple[int, int]] = {
     "seed": (0, 2**63 - 1),
     "checkpoint_every": (0, 10**9),
     "max_steps_per_epoch": (0, 10**9),
+    "warmup_steps": (0, 10**9),
 }
 _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {  # (lo, hi, lo allowed)
     "lr": (0.0, 10.0, False),
@@ -112,6 +120,8 @@ _FLOAT_RANGES: dict[str, tuple[float, float, bool]] = {  # (lo, hi, lo allowed)
     "safe_radius": (0.0, 100.0, True),
     "tau1": (0.0, 100.0, False),
     "tau2": (0.0, 1.0, True),
+    "transformer_lr_scale": (0.0, 1000.0, False),
+    "grad_clip": (0.0, 1e9, True),
 }
 
 
