@@ -27,6 +27,7 @@ import numpy as np
 
 import lahnet_rs as lr
 from lahnet_rs import metrics
+from lahnet_rs.rotation_search import yaw_rotations
 
 CASE_SECONDS = 20
 RNG = np.random.default_rng(0)
@@ -151,7 +152,13 @@ def _specs() -> list[tuple[str, Callable[..., Any], dict[str, Any]]]:
                 "power_iterations": 5,
                 "seed_ratio": 0.1,
                 "refine_rounds": 1,
+                "weighted_refit": True,
             },
+        ),
+        (
+            "yaw_rotations",
+            yaw_rotations,
+            {"steps": 12, "axis": 1},
         ),
         (
             "icp",

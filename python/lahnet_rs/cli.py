@@ -15,6 +15,7 @@ from . import __version__
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
+from .rotation_search import DEFAULT_ROTATION_SEARCH
 from .threads import get_num_threads, set_num_threads
 
 
@@ -161,6 +162,8 @@ def register_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         estimator=args.estimator,
         mutual=args.mutual,
+        rotation_search=args.rotation_search,
+        up_axis="xyz".index(args.up_axis),
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -245,6 +248,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         missing=args.missing,
         device=args.device,
         max_pairs=args.max_pairs,
+        rotation_search=args.rotation_search,
     )
     summary = evaluate(cfg, progress=not args.no_progress)
     if summary is None:
@@ -355,6 +359,19 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="estimate on mutual nearest features only (default: every nearest feature)",
     )
+    p.add_argument(
+        "--rotation-search",
+        type=int,
+        default=DEFAULT_ROTATION_SEARCH,
+        help="describe the source under this many yaw rotations about --up-axis and keep "
+        "the candidate whose matches agree best (1: off)",
+    )
+    p.add_argument(
+        "--up-axis",
+        choices=("x", "y", "z"),
+        default="y",
+        help="the clouds' up/down axis: y for RGB-D camera frames (3DMatch), z for LiDAR",
+    )
     p.add_argument("--device", default=None, help="torch device for the network (cpu, cuda)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", help="write the transform as a 4x4 text file")
@@ -403,6 +420,12 @@ def _parser() -> argparse.ArgumentParser:
         choices=("error", "skip"),
         default="error",
         help="pairs whose fragments are absent: fail, or skip them",
+    )
+    p.add_argument(
+        "--rotation-search",
+        type=int,
+        help="yaw candidates of the source about the camera's y axis (1: off); default: "
+        f"{DEFAULT_ROTATION_SEARCH} for lahnet indoors, 1 for FPFH and KITTI",
     )
     p.add_argument("--max-pairs", type=int, default=0)
     p.add_argument("--device")

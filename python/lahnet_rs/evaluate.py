@@ -29,9 +29,11 @@ from typing import Any
 import numpy as np
 
 from ._progress import progress_bar
+from ._validate import integer
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
+from .rotation_search import DEFAULT_ROTATION_SEARCH, search
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 
@@ -55,6 +57,9 @@ class EvalConfig:
     split: str | None = None  # dev-train | dev-val: the dev scene's fragments (devsplit.py)
     estimator: str = "ransac"  # ransac | sc2
     estimate_on: str = "mutual"  # mutual | all: the correspondences the estimator gets
+    # Test-time rotation search (rotation_search.py): yaw candidates of the source about the
+    # camera's y axis; default 12 for lahnet indoors, 1 (off) for FPFH and KITTI.
+    rotation_search: int | None = None
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -97,6 +102,10 @@ class EvalConfig:
                 self.voxel_size = fallback
         if self.ransac_distance is None:
             self.ransac_distance = 2 * self.voxel_size
+        if self.rotation_search is None:
+            indoor = self.method == "lahnet" and self.benchmark != "KITTI"
+            self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
+        integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -219,7 +228,11 @@ class Features:
             return (*fpfh_features(src, v), *fpfh_features(tgt, v))
         from .model import extract_features
 
-        return extract_features(self.model, src, tgt, voxel_size=v, device=self.cfg.device)
+        if self.cfg.rotation_search == 1:
+            return extract_features(self.model, src, tgt, voxel_size=v, device=self.cfg.device)
+        steps = int(self.cfg.rotation_search)
+        r = search(self.model, src, tgt, voxel_size=v, steps=steps, device=self.cfg.device)
+        return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 
 
 def cached_features(cfg: EvalConfig, pair: EvalPair, feats: Features) -> tuple[np.ndarray, ...]:

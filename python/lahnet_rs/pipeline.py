@@ -21,6 +21,7 @@ from .correspond import as_transform, mutual_matches
 from .io import read_points
 from .ransac import RansacResult, ransac
 from .ransac import estimator as get_estimator
+from .rotation_search import DEFAULT_ROTATION_SEARCH, search
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -242,6 +243,8 @@ def register(
     device: Any = None,
     seed: int = 0,
     estimator: str = "sc2",
+    rotation_search: int = DEFAULT_ROTATION_SEARCH,
+    up_axis: int = 1,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -253,7 +256,10 @@ def register(
     docs/estimation.md);
     ``ransac`` overrides :func:`estimate`'s estimator settings (distance defaults to 2 voxels);
     ``refine`` adds point-to-point ICP on the voxelised clouds; ``device`` runs the network
-    there (``"cuda"`` when asked and available).
+    there (``"cuda"`` when asked and available); ``rotation_search`` describes the source
+    under that many yaw rotations about coordinate ``up_axis`` (1 = y, an upright camera's
+    down axis; 2 = z for LiDAR) and keeps the best-agreeing candidate
+    (:mod:`lahnet_rs.rotation_search`; 1 switches it off).
     """
     from .model import extract_features
 
@@ -264,7 +270,15 @@ def register(
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
     t0 = time.perf_counter()
-    sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
+    steps = integer(rotation_search, "rotation_search", minimum=1, maximum=360)
+    up_axis = integer(up_axis, "up_axis", minimum=0, maximum=2)
+    if steps == 1:
+        sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
+    else:
+        r = search(
+            net, src, tgt, voxel_size=size, steps=steps, seed=seed, axis=up_axis, device=device
+        )
+        sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
     t_feat = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))

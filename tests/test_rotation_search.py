@@ -1,0 +1,75 @@
+"""Test-time rotation search (lahnet_rs.rotation_search) and its use in register/evaluate."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+from lahnet_rs.data import ThreeDMatchBenchmark
+from lahnet_rs.metrics import rre, rte
+from lahnet_rs.rotation_search import search, yaw_rotations
+
+
+def test_yaw_rotations_are_proper_and_evenly_spaced():
+    for axis in (0, 1, 2):
+        r = yaw_rotations(12, axis)
+        assert r.shape == (12, 3, 3) and np.allclose(r[0], np.eye(3))
+        np.testing.assert_allclose(
+            r @ r.transpose(0, 2, 1), np.broadcast_to(np.eye(3), r.shape), atol=1e-12
+        )
+        np.testing.assert_allclose(np.linalg.det(r), 1.0)
+        np.testing.assert_allclose(r[:, axis, axis], 1.0)  # the axis stays put
+        t = np.eye(4)
+        angles = []
+        for m in r:
+            t[:3, :3] = m
+            angles.append(rre(t, np.eye(4)))
+        np.testing.assert_allclose(
+            angles, [min(30 * k, 360 - 30 * k) for k in range(12)], atol=1e-6
+        )
+    with pytest.raises(ValueError, match="rotation_search"):
+        yaw_rotations(0)
+    with pytest.raises(ValueError, match="up_axis"):
+        yaw_rotations(4, axis=3)
+
+
+def test_one_step_is_plain_extraction(tiny_model):
+    model = lr.LAHNet(**tiny_model).eval()
+    room = lr.data.synthetic_room(20_000, seed=5)
+    a, b = room[room[:, 0] < 3], room[room[:, 0] > 1]
+    want = lr.extract_features(model, a, b, voxel_size=0.1)
+    got = search(model, a, b, voxel_size=0.1, steps=1)
+    assert got.index == 0 and got.scores == [0]
+    for w, g in zip(
+        want, (got.src_points, got.src_features, got.tgt_points, got.tgt_features), strict=True
+    ):
+        np.testing.assert_allclose(g, w, atol=1e-5)
+
+
+@pytest.fixture(scope="module")
+def real_pair(real_dir: Path):
+    return next(iter(ThreeDMatchBenchmark(real_dir.parent, missing="skip")))
+
+
+def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
+    """The source turned 150° about the camera's y axis: the search picks a candidate that
+    turns it back (its matches agree far better than the unturned source's) and registers."""
+    p = real_pair
+    turn = np.eye(4)
+    turn[:3, :3] = yaw_rotations(12)[5]  # 150°
+    src = (p.source @ turn[:3, :3].T).astype(np.float32)
+    truth = p.transform @ np.linalg.inv(turn)
+    found = lr.register(src, p.target)  # the default: 12 candidates
+    assert rre(found.transform, truth) < 5 and rte(found.transform, truth) < 0.1
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    r = search(model, src, p.target, voxel_size=0.05)
+    assert r.index in (6, 7, 8)  # within 30° of 210° = -150°, which turns the source back
+    assert r.scores[r.index] == max(r.scores) > 2 * r.scores[0] and len(r.scores) == 12
+    # the chosen voxels are reported in the source's own frame: they are points of src
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(src).query(r.src_points)
+    assert d.max() < 1e-5
