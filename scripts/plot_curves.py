@@ -1,6 +1,7 @@
 """Validation curves of training runs (metrics.csv of `lahnet train`) as one PNG.
 
-python3 scripts/plot_curves.py --out python/lahnet_rs/docs/dev_curves.png LABEL=RUN_DIR [LABEL=RUN_DIR ...]
+python3 scripts/plot_curves.py --out python/lahnet_rs/docs/dev_curves.png \
+    LABEL=RUN_DIR [LABEL=RUN_DIR ...]
 """
 
 from __future__ import annotations
