@@ -64,6 +64,9 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
     truth = p.transform @ np.linalg.inv(turn)
     found = lr.register(src, p.target)  # the default: 12 candidates
     assert rre(found.transform, truth) < 5 and rte(found.transform, truth) < 0.1
+    assert found.search_yaw in (180.0, 210.0, 240.0) and len(found.search_scores) == 12
+    assert found.to_json()["search_yaw_deg"] == found.search_yaw
+    assert lr.register(src, p.target, rotation_search=1).search_yaw is None
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
     r = search(model, src, p.target, voxel_size=0.05)
     assert r.index in (6, 7, 8)  # within 30° of 210° = -150°, which turns the source back

@@ -197,6 +197,12 @@ def register_command(args: argparse.Namespace) -> int:
         f"fitness {reg.fitness:.4f}, inlier RMSE {reg.inlier_rmse:.4f} m, "
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
     )
+    if reg.search_yaw is not None:
+        print(
+            f"rotation search: kept the source turned {reg.search_yaw:.0f} deg about the "
+            f"{args.up_axis} axis ({max(reg.search_scores)} inliers; "
+            f"{len(reg.search_scores)} candidates)"
+        )
     print("timings: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items()))
     return 0
 

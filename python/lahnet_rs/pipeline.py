@@ -81,6 +81,9 @@ class Registration:
     icp: IcpResult | None = None
     timings: dict[str, float] = field(default_factory=dict)
     matching: str = "all"  # the kind of correspondences: "all" or "mutual" (the verdict's)
+    # rotation search: the yaw (degrees) of the kept candidate and every candidate's score
+    search_yaw: float | None = None
+    search_scores: list[int] = field(default_factory=list)
 
     @property
     def fitness(self) -> float:
@@ -131,6 +134,8 @@ class Registration:
             "ransac_iterations": self.ransac.iterations,
             "ransac_success": self.ransac.success,
             "icp_iterations": None if self.icp is None else self.icp.iterations,
+            "search_yaw_deg": self.search_yaw,
+            "search_scores": self.search_scores,
             "timings_s": self.timings,
         }
 
@@ -272,6 +277,7 @@ def register(
     t0 = time.perf_counter()
     steps = integer(rotation_search, "rotation_search", minimum=1, maximum=360)
     up_axis = integer(up_axis, "up_axis", minimum=0, maximum=2)
+    yaw, scores = None, []
     if steps == 1:
         sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
     else:
@@ -279,6 +285,7 @@ def register(
             net, src, tgt, voxel_size=size, steps=steps, seed=seed, axis=up_axis, device=device
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
+        yaw, scores = 360.0 * r.index / steps, r.scores
     t_feat = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))
@@ -304,4 +311,6 @@ def register(
         reg.icp,
         timings,
         "mutual" if mutual else "all",
+        yaw,
+        scores,
     )
