@@ -262,7 +262,14 @@ pub fn ransac(
     let Some((_, _, h)) = best else {
         return Ok(failure(n, drawn));
     };
-    Ok(finish(&pairs, h, prm.distance, prm.refine_rounds, drawn, Refit::Plain))
+    Ok(finish(
+        &pairs,
+        h,
+        prm.distance,
+        prm.refine_rounds,
+        drawn,
+        Refit::Plain,
+    ))
 }
 
 /// The result of an estimator that found no hypothesis.
@@ -304,7 +311,13 @@ pub(crate) fn finish(
     };
     for _ in 0..rounds {
         let (mut p, mut q, mut w) = (Vec::new(), Vec::new(), Vec::new());
-        for ((a, b), _) in pairs.p.iter().zip(&pairs.q).zip(&inliers).filter(|(_, &k)| k) {
+        for ((a, b), _) in pairs
+            .p
+            .iter()
+            .zip(&pairs.q)
+            .zip(&inliers)
+            .filter(|(_, &k)| k)
+        {
             let r = (h.apply(a) - b).norm() / distance;
             p.push(*a);
             q.push(*b);

@@ -22,8 +22,8 @@
 
 use crate::error::{invalid, Error, Result};
 use crate::points::Point;
-use crate::ransac::{check_correspondences, failure, finish, Pairs, RansacResult};
 pub use crate::ransac::Refit;
+use crate::ransac::{check_correspondences, failure, finish, Pairs, RansacResult};
 use crate::se3::kabsch_weighted;
 use nalgebra::Vector3;
 use rayon::prelude::*;
