@@ -226,11 +226,7 @@ class Features:
         v = float(self.cfg.voxel_size)
         if self.model is None:
             return (*fpfh_features(src, v), *fpfh_features(tgt, v))
-        from .model import extract_features
-
-        if self.cfg.rotation_search == 1:
-            return extract_features(self.model, src, tgt, voxel_size=v, device=self.cfg.device)
-        steps = int(self.cfg.rotation_search)
+        steps = self.cfg.rotation_search
         r = search(self.model, src, tgt, voxel_size=v, steps=steps, device=self.cfg.device)
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

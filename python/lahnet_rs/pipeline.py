@@ -266,8 +266,6 @@ def register(
     down axis; 2 = z for LiDAR) and keeps the best-agreeing candidate
     (:mod:`lahnet_rs.rotation_search`; 1 switches it off).
     """
-    from .model import extract_features
-
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
@@ -275,17 +273,19 @@ def register(
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
     t0 = time.perf_counter()
-    steps = integer(rotation_search, "rotation_search", minimum=1, maximum=360)
-    up_axis = integer(up_axis, "up_axis", minimum=0, maximum=2)
-    yaw, scores = None, []
-    if steps == 1:
-        sv, sf, tv, tf = extract_features(net, src, tgt, voxel_size=size, device=device)
-    else:
-        r = search(
-            net, src, tgt, voxel_size=size, steps=steps, seed=seed, axis=up_axis, device=device
-        )
-        sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
-        yaw, scores = 360.0 * r.index / steps, r.scores
+    r = search(
+        net,
+        src,
+        tgt,
+        voxel_size=size,
+        steps=rotation_search,
+        seed=seed,
+        axis=up_axis,
+        device=device,
+    )
+    sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
+    steps = len(r.scores)
+    yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
     t_feat = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))

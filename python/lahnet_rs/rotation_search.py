@@ -92,11 +92,15 @@ def search(
     ``axis`` is the up axis of the clouds' frames (1: y, a camera's; 2: z, a LiDAR's)."""
     from ._validate import as_device
     from .correspond import mutual_matches
+    from .model import extract_features
     from .ransac import ransac
 
     if device is not None:
         model = model.to(as_device(device))
     rots = yaw_rotations(steps, axis)
+    if len(rots) == 1:  # nothing to choose: the plain pipeline
+        sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
+        return SearchResult(sp, sf, tp, tf, 0, [0])
     src = np.asarray(source, np.float32)
     clouds = [(src @ r.T).astype(np.float32) for r in rots] + [np.asarray(target, np.float32)]
     pts, feats = _features(model, clouds, voxel_size, partner=len(rots))
@@ -106,9 +110,6 @@ def search(
     ti = rng.choice(len(tp), min(num_points, len(tp)), replace=False)
     scores = []
     for k in range(len(rots)):
-        if len(rots) == 1:
-            scores.append(0)
-            break
         si = rng.choice(len(pts[k]), min(num_points, len(pts[k])), replace=False)
         c = mutual_matches(feats[k][si], tf[ti])
         if len(c) < 3:

@@ -318,10 +318,12 @@ pub(crate) fn finish(
             .zip(&inliers)
             .filter(|(_, &k)| k)
         {
-            let r = (h.apply(a) - b).norm() / distance;
             p.push(*a);
             q.push(*b);
-            w.push(1.0 / (1.0 + r * r));
+            if refit == Refit::Weighted {
+                let r = (h.apply(a) - b).norm() / distance;
+                w.push(1.0 / (1.0 + r * r));
+            }
         }
         let fit = match refit {
             Refit::Plain => kabsch(&p, &q),
