@@ -286,6 +286,56 @@ def test_pair_dataset_positives_and_workers(synth_dir: Path) -> None:
     assert fp[0].shape == (len(s.source), 32)
 
 
+def test_aligned_pairs_keep_only_the_augmentation_rotation(synth_dir: Path) -> None:
+    """pair_orientation aligned: the source is turned by the ground-truth rotation first, so
+    a pair's relative rotation is the two augmentations' alone (at most twice the bound),
+    whatever its own; the positives are the same voxel pairs under the new transform."""
+    from dataclasses import replace
+
+    model = lr.LAHNet(gt_windows=(32, 16), it_window=8)
+    pair = benchmark_pairs(ThreeDMatchBenchmark(synth_dir))[0]
+    turn = np.eye(4)
+    c, s_ = np.cos(2.2), np.sin(2.2)  # 126 degrees about y, on top of the pair's own
+    turn[:3, :3] = [[c, 0, s_], [0, 1, 0], [-s_, 0, c]]
+    big = replace(pair, transform=turn @ pair.transform)
+
+    def loader(path: object) -> np.ndarray:  # the target as if turned with the pair
+        pts = lr.read_points(path)
+        return pts @ turn[:3, :3].T.astype(np.float32) if path == pair.target else pts
+
+    free = PairDataset([big], model.plan, voxel_size=0.05, rotation=0.0, loader=loader)
+    flat = PairDataset(
+        [big], model.plan, voxel_size=0.05, rotation=0.0, loader=loader, aligned=True
+    )
+    assert rre(free[0].transform, np.eye(4)) > 100
+    assert rre(flat[0].transform, np.eye(4)) < 1e-4
+    ten = PairDataset(
+        [big], model.plan, voxel_size=0.05, rotation=np.radians(10), loader=loader, aligned=True
+    )
+    for epoch in range(3):
+        ten.set_epoch(epoch)
+        assert 0.1 < rre(ten[0].transform, np.eye(4)) <= 20 + 1e-6
+    assert abs(len(flat[0].positives) - len(free[0].positives)) < 0.1 * len(free[0].positives)
+
+
+def test_aligned_validation_turns_the_source_back(synth_dir: Path) -> None:
+    """train.turned_source: the turned source lies on the target under the new transform,
+    and an estimate of it maps back to the original pair's through the turn."""
+    from lahnet_rs.train import turned_source
+
+    p = ThreeDMatchBenchmark(synth_dir)[0]
+    q, turn = turned_source(p)
+    np.testing.assert_allclose(q.transform[:3, :3], np.eye(3), atol=1e-9)
+    a = q.source @ q.transform[:3, :3].T + q.transform[:3, 3]
+    b = p.source @ p.transform[:3, :3].T + p.transform[:3, 3]
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    np.testing.assert_allclose(q.transform @ turn, p.transform, atol=1e-12)
+    with pytest.raises(ValueError, match="pair_orientation"):
+        from lahnet_rs.train_config import TrainConfig
+
+        TrainConfig.from_dict({"pair_orientation": "sideways"})
+
+
 def test_synth_cli(tmp_path: Path, capsys) -> None:
     from lahnet_rs.cli import main
 

@@ -10,7 +10,7 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import search, yaw_rotations
+from lahnet_rs.rotation_search import _to_score, search, yaw_rotations
 
 
 def test_yaw_rotations_are_proper_and_evenly_spaced():
@@ -34,6 +34,15 @@ def test_yaw_rotations_are_proper_and_evenly_spaced():
         yaw_rotations(0)
     with pytest.raises(ValueError, match="up_axis"):
         yaw_rotations(4, axis=3)
+
+
+def test_a_clear_coarse_winner_spares_the_far_candidates():
+    clear = [5, 40, 100, 45, 10, 9, 49, 3, 0, 2, 1, 4]
+    assert _to_score(clear) == [1, 2, 3]
+    assert _to_score([90] + [0] * 10 + [80]) == [0, 1, 11]  # neighbours wrap around
+    assert _to_score([5, 40, 100, 45, 10, 9, 51, 3, 0, 2, 1, 4]) == list(range(12))  # 51 > 50
+    assert _to_score([0, 19, 0, 0, 0, 0]) == list(range(6))  # too few inliers to trust
+    assert _to_score([3, 30, 4]) == [0, 1, 2]
 
 
 def test_one_step_is_plain_extraction(tiny_model):
@@ -76,3 +85,34 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
 
     d, _ = cKDTree(src).query(r.src_points)
     assert d.max() < 1e-5
+
+
+def test_reorient_turns_the_source_into_the_targets_orientation(real_pair):
+    """The source turned 150° about y and tilted 25° about x, which no yaw candidate
+    undoes: the search keeps the nearest yaw, and one re-orientation describes the source
+    turned by that candidate's estimated full rotation, which is the true one within a few
+    degrees and agrees far better than any yaw candidate. Voxels stay in the source's frame."""
+    p = real_pair
+    c, s = np.cos(np.radians(25)), np.sin(np.radians(25))
+    turn = yaw_rotations(12)[5] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    src = (p.source @ turn.T).astype(np.float32)
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    plain = search(model, src, p.target, voxel_size=0.05, reorient=0)
+    assert plain.reorient_scores == [] and plain.index in (6, 7, 8)
+    np.testing.assert_allclose(plain.rotation, yaw_rotations(12)[plain.index])
+    r = search(model, src, p.target, voxel_size=0.05)  # the default: one round
+    assert r.scores == plain.scores and r.coarse_scores == plain.coarse_scores
+    assert len(r.reorient_scores) == 1 and r.reorient_scores[0] > 1.5 * max(r.scores)
+    assert {k for k, v in enumerate(r.scores) if v > 0} <= set(_to_score(r.coarse_scores))
+    found, truth = np.eye(4), np.eye(4)
+    found[:3, :3], truth[:3, :3] = r.rotation, p.transform[:3, :3] @ turn.T
+    assert rre(found, truth) < 5
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(src).query(r.src_points)
+    assert d.max() < 1e-5
+    reg = lr.register(src, p.target)
+    want = p.transform @ np.linalg.inv(np.block([[turn, np.zeros((3, 1))], [0, 0, 0, 1]]))
+    assert rre(reg.transform, want) < 5 and rte(reg.transform, want) < 0.1
+    with pytest.raises(ValueError, match="reorient"):
+        search(model, src, p.target, voxel_size=0.05, reorient=-1)

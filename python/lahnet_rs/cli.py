@@ -15,7 +15,7 @@ from . import __version__
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
-from .rotation_search import DEFAULT_ROTATION_SEARCH
+from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH
 from .threads import get_num_threads, set_num_threads
 
 
@@ -164,6 +164,7 @@ def register_command(args: argparse.Namespace) -> int:
         mutual=args.mutual,
         rotation_search=args.rotation_search,
         up_axis="xyz".index(args.up_axis),
+        reorient=args.reorient,
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -255,6 +256,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         device=args.device,
         max_pairs=args.max_pairs,
         rotation_search=args.rotation_search,
+        reorient=args.reorient,
     )
     summary = evaluate(cfg, progress=not args.no_progress)
     if summary is None:
@@ -373,6 +375,13 @@ def _parser() -> argparse.ArgumentParser:
         "the candidate whose matches agree best (1: off)",
     )
     p.add_argument(
+        "--reorient",
+        type=int,
+        default=DEFAULT_REORIENT,
+        help="after the rotation search, describe the source again turned by the kept "
+        "estimate's rotation this many times (0: not)",
+    )
+    p.add_argument(
         "--up-axis",
         choices=("x", "y", "z"),
         default="y",
@@ -432,6 +441,13 @@ def _parser() -> argparse.ArgumentParser:
         type=int,
         help="yaw candidates of the source about the camera's y axis (1: off); default: "
         f"{DEFAULT_ROTATION_SEARCH} for lahnet indoors, 1 for FPFH and KITTI",
+    )
+    p.add_argument(
+        "--reorient",
+        type=int,
+        default=DEFAULT_REORIENT,
+        help="after the rotation search, describe the source again turned by the kept "
+        "estimate's rotation this many times (0: not)",
     )
     p.add_argument("--max-pairs", type=int, default=0)
     p.add_argument("--device")

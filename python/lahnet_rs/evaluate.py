@@ -33,7 +33,7 @@ from ._validate import integer
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
-from .rotation_search import DEFAULT_ROTATION_SEARCH, search
+from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, search
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 
@@ -60,6 +60,7 @@ class EvalConfig:
     # Test-time rotation search (rotation_search.py): yaw candidates of the source about the
     # camera's y axis; default 12 for lahnet indoors, 1 (off) for FPFH and KITTI.
     rotation_search: int | None = None
+    reorient: int = DEFAULT_REORIENT  # re-orientation rounds after the search
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -106,6 +107,7 @@ class EvalConfig:
             indoor = self.method == "lahnet" and self.benchmark != "KITTI"
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
+        integer(self.reorient, "reorient", minimum=0, maximum=10)
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -227,7 +229,15 @@ class Features:
         if self.model is None:
             return (*fpfh_features(src, v), *fpfh_features(tgt, v))
         steps = self.cfg.rotation_search
-        r = search(self.model, src, tgt, voxel_size=v, steps=steps, device=self.cfg.device)
+        r = search(
+            self.model,
+            src,
+            tgt,
+            voxel_size=v,
+            steps=steps,
+            device=self.cfg.device,
+            reorient=self.cfg.reorient,
+        )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 
 

@@ -21,7 +21,7 @@ from .correspond import as_transform, mutual_matches
 from .io import read_points
 from .ransac import RansacResult, ransac
 from .ransac import estimator as get_estimator
-from .rotation_search import DEFAULT_ROTATION_SEARCH, search
+from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, search
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -250,6 +250,7 @@ def register(
     estimator: str = "sc2",
     rotation_search: int = DEFAULT_ROTATION_SEARCH,
     up_axis: int = 1,
+    reorient: int = DEFAULT_REORIENT,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -264,7 +265,8 @@ def register(
     there (``"cuda"`` when asked and available); ``rotation_search`` describes the source
     under that many yaw rotations about coordinate ``up_axis`` (1 = y, an upright camera's
     down axis; 2 = z for LiDAR) and keeps the best-agreeing candidate
-    (:mod:`lahnet_rs.rotation_search`; 1 switches it off).
+    (:mod:`lahnet_rs.rotation_search`; 1 switches it off), then describes it ``reorient``
+    more times turned by the kept estimate's rotation (0: not).
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -282,6 +284,7 @@ def register(
         seed=seed,
         axis=up_axis,
         device=device,
+        reorient=reorient,
     )
     sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
     steps = len(r.scores)

@@ -38,10 +38,29 @@ def yaw_rotations(steps: int, axis: int = 1) -> np.ndarray:
     return out
 
 
+#: Re-orientation rounds after the yaw search: the source is described again turned by the
+#: kept candidate's estimated rotation, i.e. in the target's orientation as far as that
+#: estimate is right (docs/evaluation.md, "Rotation search").
+DEFAULT_REORIENT = 1
+
+#: Candidates are first scored on this many sampled voxels per cloud (matching costs the
+#: product of the two counts). When the best has at least ``CONFIDENT_INLIERS`` and at least
+#: ``CONFIDENT_RATIO`` times the score of every candidate more than one step away, only it
+#: and its two neighbours are scored again on ``num_points``; otherwise all are. On the
+#: dev-val pairs this kept the full search's choice on every pair and decided 77 of 104
+#: 3DMatch and 16 of 81 3DLoMatch pairs early (docs/evaluation.md).
+COARSE_POINTS = 2000
+CONFIDENT_INLIERS = 20
+CONFIDENT_RATIO = 2.0
+
+
 @dataclass
 class SearchResult:
     """The chosen candidate: source voxels (in the source's own frame) and features, the
-    target's, the index of the rotation and every candidate's score."""
+    target's, the index of the rotation, the candidates' scores (0 for those a clear
+    coarse winner spared) and every candidate's coarse score, and the rotation the
+    kept source features were computed under (``rotation``; the yaw candidate's or a
+    re-orientation's) with the re-orientation scores."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -49,6 +68,9 @@ class SearchResult:
     tgt_features: np.ndarray
     index: int
     scores: list[int]
+    coarse_scores: list[int] | None = None
+    rotation: np.ndarray | None = None
+    reorient_scores: list[int] | None = None
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -73,6 +95,44 @@ def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: 
     return pts, [f.float().cpu().numpy() for f in feats]
 
 
+def _score(
+    pts: np.ndarray,
+    feats: np.ndarray,
+    tp: np.ndarray,
+    tf: np.ndarray,
+    ti: np.ndarray,
+    num_points: int,
+    distance: float,
+    seed: list[int],
+) -> tuple[int, np.ndarray]:
+    """RANSAC inliers among the mutual matches of ``num_points`` sampled source voxels
+    with the target sample ``ti``, and the estimate (identity when there are none). Each
+    score draws from its own ``seed``, so it does not depend on which others are scored."""
+    from .correspond import mutual_matches
+    from .ransac import ransac
+
+    rng = np.random.default_rng(seed)
+    si = rng.choice(len(pts), min(num_points, len(pts)), replace=False)
+    c = mutual_matches(feats[si], tf[ti])
+    if len(c) < 3:
+        return 0, np.eye(4)
+    c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
+    r = ransac(
+        pts, tp, c, distance=distance, max_iterations=10_000, seed=int(rng.integers(1 << 31))
+    )
+    return int(r.inliers.sum()), r.transform
+
+
+def _to_score(coarse: list[int]) -> list[int]:
+    """Candidates to score in full: the coarse winner and its neighbours when it is clear
+    (see ``CONFIDENT_RATIO``), else every one."""
+    n, k = len(coarse), int(np.argmax(coarse))
+    far = [coarse[j] for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
+    if far and coarse[k] >= CONFIDENT_INLIERS and coarse[k] >= CONFIDENT_RATIO * max(far):
+        return sorted({(k - 1) % n, k, (k + 1) % n})
+    return list(range(n))
+
+
 def search(
     model: Any,
     source: np.ndarray,
@@ -85,15 +145,19 @@ def search(
     seed: int = 0,
     axis: int = 1,
     device: Any = None,
+    reorient: int = DEFAULT_REORIENT,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
     sampled voxels per cloud (``distance``: 2 voxels). ``steps=1`` is plain extraction;
-    ``axis`` is the up axis of the clouds' frames (1: y, a camera's; 2: z, a LiDAR's)."""
+    ``axis`` is the up axis of the clouds' frames (1: y, a camera's; 2: z, a LiDAR's).
+
+    Then ``reorient`` rounds: the source is described once more turned by the kept
+    candidate's estimated rotation (full 3D, so the tilt the yaw grid cannot express is
+    taken out too) and that copy replaces the kept one when it scores higher."""
     from ._validate import as_device
-    from .correspond import mutual_matches
+    from .geometry import voxel_downsample
     from .model import extract_features
-    from .ransac import ransac
 
     if device is not None:
         model = model.to(as_device(device))
@@ -101,24 +165,40 @@ def search(
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
         return SearchResult(sp, sf, tp, tf, 0, [0])
-    src = np.asarray(source, np.float32)
+    # Every turned copy is voxelised again; a dense scan first loses its duplicates at a
+    # quarter voxel (kept points are input points, so the voxels barely change).
+    src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
     clouds = [(src @ r.T).astype(np.float32) for r in rots] + [np.asarray(target, np.float32)]
     pts, feats = _features(model, clouds, voxel_size, partner=len(rots))
     tp, tf = pts[-1], feats[-1]
     d = 2 * voxel_size if distance is None else float(distance)
-    rng = np.random.default_rng([seed, 7])
-    ti = rng.choice(len(tp), min(num_points, len(tp)), replace=False)
-    scores = []
-    for k in range(len(rots)):
-        si = rng.choice(len(pts[k]), min(num_points, len(pts[k])), replace=False)
-        c = mutual_matches(feats[k][si], tf[ti])
-        if len(c) < 3:
-            scores.append(0)
-            continue
-        c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
-        r = ransac(pts[k], tp, c, distance=d, max_iterations=10_000, seed=seed + k)
-        scores.append(int(r.inliers.sum()))
-    best = int(np.argmax(scores))
+    rounds = integer(reorient, "reorient", minimum=0, maximum=10)
+    ti = np.random.default_rng([seed, 7]).choice(len(tp), min(num_points, len(tp)), replace=False)
+    m = min(COARSE_POINTS, num_points)
+    coarse = [
+        _score(pts[k], feats[k], tp, tf, ti[:m], m, d, [seed, 8, k])[0] for k in range(len(rots))
+    ]
+    scores, ests = [0] * len(rots), {}
+    for k in _to_score(coarse):
+        scores[k], ests[k] = _score(pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k])
+    best = int(np.argmax(scores))  # ties: the lowest index
+    est = ests.get(best, np.eye(4))
+    rot, score, sp, sf = rots[best], scores[best], pts[best], feats[best]
+    extra: list[int] = []
+    for r in range(rounds):
+        if score < 3:  # no estimate worth turning by
+            break
+        turn = est[:3, :3] @ rot  # source -> target rotation of the kept estimate
+        copy = [(src @ turn.T).astype(np.float32)]
+        if model.it is not None:  # the target's features depend on its partner
+            copy.append(np.asarray(target, np.float32))
+        p2, f2 = _features(model, copy, voxel_size, partner=len(copy) - 1)
+        tf2 = f2[-1] if model.it is not None else tf
+        s2, e2 = _score(p2[0], f2[0], tp, tf2, ti, num_points, d, [seed, 10, r])
+        extra.append(s2)
+        if s2 <= score:
+            break
+        rot, score, sp, sf, tf, est = turn, s2, p2[0], f2[0], tf2, e2
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
-    sp = (pts[best] @ rots[best]).astype(np.float32)
-    return SearchResult(sp, feats[best], tp, tf, best, scores)
+    sp = (sp @ rot).astype(np.float32)
+    return SearchResult(sp, sf, tp, tf, best, scores, coarse, rot, extra)

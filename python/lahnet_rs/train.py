@@ -219,7 +219,10 @@ def validate(
     probe = Probe(model)
     try:
         for k in range(min(cfg.val_pairs, len(bench))):
-            p = bench[k]
+            p = orig = bench[k]
+            turn = np.eye(4)  # source frame -> the frame it is described in
+            if cfg.pair_orientation == "aligned":
+                p, turn = turned_source(p)
             plans, pts = [], []
             for cloud in (p.source, p.target):
                 coords, idx = voxelize(cloud, cfg.voxel_size)
@@ -250,7 +253,8 @@ def validate(
             if len(corr) >= 3:
                 corr = np.stack([sel[corr[:, 0]], tsel[corr[:, 1]]], 1)
                 est = ransac(pts[0], pts[1], corr, distance=2 * cfg.voxel_size, seed=k)
-                ok = rmse_3dmatch(est.transform, p.transform, p.info) <= 0.2
+                # gt.info is in the source's own frame: the estimate goes back there
+                ok = rmse_3dmatch(est.transform @ turn, orig.transform, p.info) <= 0.2
             registered.append(ok)
     finally:
         model.train(was)
@@ -262,6 +266,18 @@ def validate(
         **{key: float(np.mean(v)) for key, v in diag.items()},
         **probe.summary(),
     }
+
+
+def turned_source(p: Any) -> tuple[Any, np.ndarray]:
+    """The pair with its source turned (about the origin) by the ground-truth rotation,
+    both clouds in one orientation as ``pair_orientation: aligned`` trains them, and the
+    turn (4, 4)."""
+    from dataclasses import replace
+
+    turn = np.eye(4)
+    turn[:3, :3] = p.transform[:3, :3]
+    src = (p.source.astype(np.float64) @ turn[:3, :3].T).astype(np.float32)
+    return replace(p, source=src, transform=p.transform @ np.linalg.inv(turn)), turn
 
 
 def validation_fmr(
@@ -374,6 +390,7 @@ class Trainer:
             rotation=math.radians(cfg.rotation_deg),
             positive_radius=cfg.positive_radius,
             seed=cfg.seed,
+            aligned=cfg.pair_orientation == "aligned",
         )
         if len(self.dataset) < cfg.batch_size:
             raise ValueError(

@@ -48,6 +48,11 @@ class TrainConfig:
     grad_clip: float = 0.0
     voxel_size: float = 0.025
     rotation_deg: float = 180.0
+    # free: FCGF's, each cloud rotated on its own (a real pair keeps its relative rotation);
+    # aligned: the source is first turned by the ground-truth rotation, so the rotations
+    # are the only relative ones; validation turns its sources the same way. This is what
+    # the rotation search with re-orientation hands the descriptor at test time.
+    pair_orientation: str = "free"
     positive_radius: float = 1.5
     num_pos: int = 1024
     num_neg: int = 256
@@ -80,6 +85,10 @@ class TrainConfig:
             raise ValueError(f"optimizer must be sgd, adam or adamw, got {cfg.optimizer!r}")
         if cfg.select not in ("fmr", "rr"):
             raise ValueError(f"select must be fmr or rr, got {cfg.select!r}")
+        if cfg.pair_orientation not in ("free", "aligned"):
+            raise ValueError(
+                f"pair_orientation must be free or aligned, got {cfg.pair_orientation!r}"
+            )
         if cfg.split is not None:
             split_fragments(cfg.split)
         if cfg.val_split is not None:

@@ -44,7 +44,9 @@ class PairDataset(torch.utils.data.Dataset):
 
     ``plan`` builds a geometry plan from voxel coordinates (``model.plan``). Each item's
     augmentation comes from ``(seed, epoch, index)``, so runs repeat exactly whatever the
-    worker count; call :meth:`set_epoch` per epoch."""
+    worker count; call :meth:`set_epoch` per epoch. With ``aligned`` the source is first
+    turned by the ground-truth rotation, so the two random rotations are the pair's only
+    relative rotation."""
 
     def __init__(
         self,
@@ -56,6 +58,7 @@ class PairDataset(torch.utils.data.Dataset):
         positive_radius: float = 1.5,
         seed: int = 0,
         loader: Callable[[object], np.ndarray] = read_points,
+        aligned: bool = False,
     ) -> None:
         if not pairs:
             raise ValueError("PairDataset needs at least one pair")
@@ -66,6 +69,7 @@ class PairDataset(torch.utils.data.Dataset):
         self.radius = float(positive_radius) * self.voxel_size
         self.seed, self.epoch = int(seed), 0
         self.loader = loader
+        self.aligned = bool(aligned)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -90,6 +94,8 @@ class PairDataset(torch.utils.data.Dataset):
             src, tgt = self.loader(p.source), self.loader(p.target)
             gt = p.transform
         r0, r1 = random_rotation(rng, self.rotation), random_rotation(rng, self.rotation)
+        if self.aligned:
+            r0 = r0 @ gt[:3, :3]
         c0, c1 = src.mean(axis=0), tgt.mean(axis=0)
         a0, a1 = np.eye(4), np.eye(4)  # x' = R (x - c)
         a0[:3, :3], a0[:3, 3] = r0, -r0 @ c0
