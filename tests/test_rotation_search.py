@@ -10,7 +10,7 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import _to_score, search, yaw_rotations
+from lahnet_rs.rotation_search import _rival, _to_score, search, yaw_rotations
 
 
 def test_yaw_rotations_are_proper_and_evenly_spaced():
@@ -43,6 +43,12 @@ def test_a_clear_coarse_winner_spares_the_far_candidates():
     assert _to_score([5, 40, 100, 45, 10, 9, 51, 3, 0, 2, 1, 4]) == list(range(12))  # 51 > 50
     assert _to_score([0, 19, 0, 0, 0, 0]) == list(range(6))  # too few inliers to trust
     assert _to_score([3, 30, 4]) == [0, 1, 2]
+
+
+def test_the_rival_is_the_best_candidate_beyond_the_winners_neighbours():
+    assert _rival([10, 50, 40, 5, 30, 0], 1) == 4  # 0 and 2 are the winner's neighbours
+    assert _rival([30, 50, 40, 0, 0, 0], 1) is None  # nothing far scored
+    assert _rival([9, 0, 0, 9, 9, 0], 0) == 3  # ties: the lowest index
 
 
 def test_one_step_is_plain_extraction(tiny_model):
@@ -98,11 +104,11 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair):
     src = (p.source @ turn.T).astype(np.float32)
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
     plain = search(model, src, p.target, voxel_size=0.05, reorient=0)
-    assert plain.reorient_scores == [] and plain.index in (6, 7, 8)
+    assert all(h == [] for h in plain.reorient_scores) and plain.index in (6, 7, 8)
     np.testing.assert_allclose(plain.rotation, yaw_rotations(12)[plain.index])
     r = search(model, src, p.target, voxel_size=0.05)  # the default: one round
     assert r.scores == plain.scores and r.coarse_scores == plain.coarse_scores
-    assert len(r.reorient_scores) == 1 and r.reorient_scores[0] > 1.5 * max(r.scores)
+    assert r.reorient_scores[0][0] > 1.5 * max(r.scores)  # the winner's, first
     assert {k for k, v in enumerate(r.scores) if v > 0} <= set(_to_score(r.coarse_scores))
     found, truth = np.eye(4), np.eye(4)
     found[:3, :3], truth[:3, :3] = r.rotation, p.transform[:3, :3] @ turn.T

@@ -12,7 +12,7 @@ docs/evaluation.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -60,7 +60,8 @@ class SearchResult:
     target's, the index of the rotation, the candidates' scores (0 for those a clear
     coarse winner spared) and every candidate's coarse score, and the rotation the
     kept source features were computed under (``rotation``; the yaw candidate's or a
-    re-orientation's) with the re-orientation scores."""
+    re-orientation's) with the re-orientation scores: one list per re-oriented candidate,
+    the winner's first, then a far rival's when the coarse stage was undecided."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -70,7 +71,7 @@ class SearchResult:
     scores: list[int]
     coarse_scores: list[int] | None = None
     rotation: np.ndarray | None = None
-    reorient_scores: list[int] | None = None
+    reorient_scores: list[list[int]] | None = None
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -133,6 +134,28 @@ def _to_score(coarse: list[int]) -> list[int]:
     return list(range(n))
 
 
+def _rival(scores: list[int], best: int) -> int | None:
+    """The best-scoring candidate more than one step from ``best`` (None without one)."""
+    n = len(scores)
+    far = [j for j in range(n) if min(abs(j - best), n - abs(j - best)) > 1 and scores[j] > 0]
+    return max(far, key=lambda j: (scores[j], -j)) if far else None
+
+
+@dataclass
+class _Track:
+    """A candidate being re-oriented: its rotation, score, voxels, features, the target
+    features it was scored against, its estimate, the re-orientation scores so far."""
+
+    rot: np.ndarray
+    score: int
+    sp: np.ndarray
+    sf: np.ndarray
+    tf: np.ndarray
+    est: np.ndarray
+    history: list[int] = field(default_factory=list)
+    live: bool = True
+
+
 def search(
     model: Any,
     source: np.ndarray,
@@ -154,7 +177,10 @@ def search(
 
     Then ``reorient`` rounds: the source is described once more turned by the kept
     candidate's estimated rotation (full 3D, so the tilt the yaw grid cannot express is
-    taken out too) and that copy replaces the kept one when it scores higher."""
+    taken out too) and that copy replaces the kept one when it scores higher. When the
+    coarse stage was undecided, the best candidate more than one step from the winner is
+    re-oriented too and the highest-scoring copy of either is kept: a right orientation
+    gains many inliers by it, a wrong one does not."""
     from ._validate import as_device
     from .geometry import voxel_downsample
     from .model import extract_features
@@ -179,26 +205,38 @@ def search(
         _score(pts[k], feats[k], tp, tf, ti[:m], m, d, [seed, 8, k])[0] for k in range(len(rots))
     ]
     scores, ests = [0] * len(rots), {}
-    for k in _to_score(coarse):
+    full = _to_score(coarse)
+    for k in full:
         scores[k], ests[k] = _score(pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k])
     best = int(np.argmax(scores))  # ties: the lowest index
-    est = ests.get(best, np.eye(4))
-    rot, score, sp, sf = rots[best], scores[best], pts[best], feats[best]
-    extra: list[int] = []
+    starts = [best]
+    rival = _rival(scores, best)
+    if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
+        starts.append(rival)
+    tracks = [
+        _Track(rots[k], scores[k], pts[k], feats[k], tf, ests.get(k, np.eye(4))) for k in starts
+    ]
     for r in range(rounds):
-        if score < 3:  # no estimate worth turning by
+        live = [t for t in tracks if t.live and t.score >= 3]  # < 3: no estimate to turn by
+        if not live:
             break
-        turn = est[:3, :3] @ rot  # source -> target rotation of the kept estimate
-        copy = [(src @ turn.T).astype(np.float32)]
+        turns = [t.est[:3, :3] @ t.rot for t in live]  # source -> target rotations
+        copies = [(src @ u.T).astype(np.float32) for u in turns]
         if model.it is not None:  # the target's features depend on its partner
-            copy.append(np.asarray(target, np.float32))
-        p2, f2 = _features(model, copy, voxel_size, partner=len(copy) - 1)
-        tf2 = f2[-1] if model.it is not None else tf
-        s2, e2 = _score(p2[0], f2[0], tp, tf2, ti, num_points, d, [seed, 10, r])
-        extra.append(s2)
-        if s2 <= score:
-            break
-        rot, score, sp, sf, tf, est = turn, s2, p2[0], f2[0], tf2, e2
+            copies.append(np.asarray(target, np.float32))
+        p2, f2 = _features(model, copies, voxel_size, partner=len(copies) - 1)
+        for i, (t, u) in enumerate(zip(live, turns, strict=True)):
+            tf2 = f2[-1] if model.it is not None else t.tf
+            seed_i = [seed, 10, r, starts[tracks.index(t)]]
+            s2, e2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, seed_i)
+            t.history.append(s2)
+            if s2 > t.score:
+                t.rot, t.score, t.sp, t.sf, t.tf, t.est = u, s2, p2[i], f2[i], tf2, e2
+            else:
+                t.live = False
+    kept = max(tracks, key=lambda t: t.score)  # ties: the winner's track
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
-    sp = (sp @ rot).astype(np.float32)
-    return SearchResult(sp, sf, tp, tf, best, scores, coarse, rot, extra)
+    sp = (kept.sp @ kept.rot).astype(np.float32)
+    index = starts[tracks.index(kept)]
+    hist = [t.history for t in tracks]
+    return SearchResult(sp, kept.sf, tp, kept.tf, index, scores, coarse, kept.rot, hist)
