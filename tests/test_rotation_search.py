@@ -93,7 +93,7 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
     assert d.max() < 1e-5
 
 
-def test_reorient_turns_the_source_into_the_targets_orientation(real_pair):
+def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monkeypatch):
     """The source turned 150° about y and tilted 25° about x, which no yaw candidate
     undoes: the search keeps the nearest yaw, and one re-orientation describes the source
     turned by that candidate's estimated full rotation, which is the true one within a few
@@ -117,6 +117,16 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair):
 
     d, _ = cKDTree(src).query(r.src_points)
     assert d.max() < 1e-5
+    # An undecided coarse stage (forced here) scores every candidate and re-orients the
+    # best far rival as well; whichever copy is kept, it is in the true orientation.
+    import lahnet_rs.rotation_search as rs
+
+    monkeypatch.setattr(rs, "CONFIDENT_INLIERS", 10**9)
+    both = search(model, src, p.target, voxel_size=0.05)
+    assert all(v > 0 for v in both.scores) and len(both.reorient_scores) == 2
+    found[:3, :3] = both.rotation
+    assert rre(found, truth) < 5
+    monkeypatch.undo()
     reg = lr.register(src, p.target)
     want = p.transform @ np.linalg.inv(np.block([[turn, np.zeros((3, 1))], [0, 0, 0, 1]]))
     assert rre(reg.transform, want) < 5 and rte(reg.transform, want) < 0.1

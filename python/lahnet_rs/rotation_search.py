@@ -141,7 +141,7 @@ def _rival(scores: list[int], best: int) -> int | None:
     return max(far, key=lambda j: (scores[j], -j)) if far else None
 
 
-@dataclass
+@dataclass(eq=False)  # compared by identity: fields hold arrays
 class _Track:
     """A candidate being re-oriented: its rotation, score, voxels, features, the target
     features it was scored against, its estimate, the re-orientation scores so far."""
