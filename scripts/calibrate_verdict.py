@@ -54,8 +54,8 @@ def main() -> int:
     n_bad = sum(not ok for *_, ok in rows)
     print(f"{len(rows)} pairs, {n_bad} failed, {len(rows) - n_bad} registered")
     grid = []
-    for k in (3, 5, 10, 15, 20, 30, 40, 50, 60, 80, 100, 150):
-        for ratio in (0.0, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05):
+    for k in (3, 5, 10, 15, 20, 30, 40, 50, 60, 80, 100, 150, 200, 300):
+        for ratio in (0.0, 0.01, 0.015, 0.02, 0.025, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1):
             caught, false_alarm = rates(rows, k, ratio)
             grid.append((caught, -false_alarm, k, ratio, false_alarm))
     grid.sort(reverse=True)
