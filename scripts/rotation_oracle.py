@@ -18,6 +18,7 @@ from lahnet_rs.evaluate import EvalConfig, benchmark_pairs, residuals
 from lahnet_rs.metrics import rre
 from lahnet_rs.model import extract_features
 from lahnet_rs.pipeline import model_voxel_size, resolve_model
+from lahnet_rs.train import turn_by_truth
 
 
 def inlier_ratio(model, src, tgt, truth, key: int, voxel: float) -> float:
@@ -43,11 +44,9 @@ def main() -> None:
     rows = []
     for p in benchmark_pairs(cfg):
         src, tgt = p.load()
-        turn = np.eye(4)
-        turn[:3, :3] = p.transform[:3, :3]
-        aligned = (src @ turn[:3, :3].T).astype(np.float32)
+        aligned, truth, _turn = turn_by_truth(src, p.transform)
         given = inlier_ratio(model, src, tgt, p.transform, p.key, voxel)
-        both = inlier_ratio(model, aligned, tgt, p.transform @ np.linalg.inv(turn), p.key, voxel)
+        both = inlier_ratio(model, aligned, tgt, truth, p.key, voxel)
         rows.append((rre(np.eye(4), p.transform), given, both))
     a = np.array(rows)
     print("rotation   pairs   IR given -> aligned   FMR given -> aligned")

@@ -305,6 +305,18 @@ def train_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> None:
+    """--rotation-search (its default and help differ by command) and --reorient."""
+    p.add_argument("--rotation-search", type=int, default=default, help=help)
+    p.add_argument(
+        "--reorient",
+        type=int,
+        default=DEFAULT_REORIENT,
+        help="after the rotation search, describe the source again turned by the kept "
+        "estimate's rotation this many times (0: not)",
+    )
+
+
 def _parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(prog="lahnet", description=__doc__, formatter_class=fmt)
@@ -367,19 +379,11 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="estimate on mutual nearest features only (default: every nearest feature)",
     )
-    p.add_argument(
-        "--rotation-search",
-        type=int,
-        default=DEFAULT_ROTATION_SEARCH,
-        help="describe the source under this many yaw rotations about --up-axis and keep "
+    _search_args(
+        p,
+        DEFAULT_ROTATION_SEARCH,
+        "describe the source under this many yaw rotations about --up-axis and keep "
         "the candidate whose matches agree best (1: off)",
-    )
-    p.add_argument(
-        "--reorient",
-        type=int,
-        default=DEFAULT_REORIENT,
-        help="after the rotation search, describe the source again turned by the kept "
-        "estimate's rotation this many times (0: not)",
     )
     p.add_argument(
         "--up-axis",
@@ -436,18 +440,11 @@ def _parser() -> argparse.ArgumentParser:
         default="error",
         help="pairs whose fragments are absent: fail, or skip them",
     )
-    p.add_argument(
-        "--rotation-search",
-        type=int,
-        help="yaw candidates of the source about the camera's y axis (1: off); default: "
+    _search_args(
+        p,
+        None,
+        "yaw candidates of the source about the camera's y axis (1: off); default: "
         f"{DEFAULT_ROTATION_SEARCH} for lahnet indoors, 1 for FPFH and KITTI",
-    )
-    p.add_argument(
-        "--reorient",
-        type=int,
-        default=DEFAULT_REORIENT,
-        help="after the rotation search, describe the source again turned by the kept "
-        "estimate's rotation this many times (0: not)",
     )
     p.add_argument("--max-pairs", type=int, default=0)
     p.add_argument("--device")

@@ -124,11 +124,16 @@ def _score(
     return int(r.inliers.sum()), r.transform
 
 
+def _far(n: int, k: int) -> list[int]:
+    """Candidates more than one step from ``k`` on the circle of ``n`` yaws."""
+    return [j for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
+
+
 def _to_score(coarse: list[int]) -> list[int]:
     """Candidates to score in full: the coarse winner and its neighbours when it is clear
     (see ``CONFIDENT_RATIO``), else every one."""
     n, k = len(coarse), int(np.argmax(coarse))
-    far = [coarse[j] for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
+    far = [coarse[j] for j in _far(n, k)]
     if far and coarse[k] >= CONFIDENT_INLIERS and coarse[k] >= CONFIDENT_RATIO * max(far):
         return sorted({(k - 1) % n, k, (k + 1) % n})
     return list(range(n))
@@ -136,16 +141,17 @@ def _to_score(coarse: list[int]) -> list[int]:
 
 def _rival(scores: list[int], best: int) -> int | None:
     """The best-scoring candidate more than one step from ``best`` (None without one)."""
-    n = len(scores)
-    far = [j for j in range(n) if min(abs(j - best), n - abs(j - best)) > 1 and scores[j] > 0]
+    far = [j for j in _far(len(scores), best) if scores[j] > 0]
     return max(far, key=lambda j: (scores[j], -j)) if far else None
 
 
 @dataclass(eq=False)  # compared by identity: fields hold arrays
 class _Track:
-    """A candidate being re-oriented: its rotation, score, voxels, features, the target
-    features it was scored against, its estimate, the re-orientation scores so far."""
+    """A candidate being re-oriented: the yaw candidate it started from, its rotation,
+    score, voxels, features, the target features it was scored against, its estimate, the
+    re-orientation scores so far."""
 
+    start: int
     rot: np.ndarray
     score: int
     sp: np.ndarray
@@ -194,7 +200,8 @@ def search(
     # Every turned copy is voxelised again; a dense scan first loses its duplicates at a
     # quarter voxel (kept points are input points, so the voxels barely change).
     src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
-    clouds = [(src @ r.T).astype(np.float32) for r in rots] + [np.asarray(target, np.float32)]
+    tgt = np.asarray(target, np.float32)
+    clouds = [(src @ r.T).astype(np.float32) for r in rots] + [tgt]
     pts, feats = _features(model, clouds, voxel_size, partner=len(rots))
     tp, tf = pts[-1], feats[-1]
     d = 2 * voxel_size if distance is None else float(distance)
@@ -214,7 +221,7 @@ def search(
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
     tracks = [
-        _Track(rots[k], scores[k], pts[k], feats[k], tf, ests.get(k, np.eye(4))) for k in starts
+        _Track(k, rots[k], scores[k], pts[k], feats[k], tf, ests.get(k, np.eye(4))) for k in starts
     ]
     for r in range(rounds):
         live = [t for t in tracks if t.live and t.score >= 3]  # < 3: no estimate to turn by
@@ -223,12 +230,11 @@ def search(
         turns = [t.est[:3, :3] @ t.rot for t in live]  # source -> target rotations
         copies = [(src @ u.T).astype(np.float32) for u in turns]
         if model.it is not None:  # the target's features depend on its partner
-            copies.append(np.asarray(target, np.float32))
+            copies.append(tgt)
         p2, f2 = _features(model, copies, voxel_size, partner=len(copies) - 1)
         for i, (t, u) in enumerate(zip(live, turns, strict=True)):
             tf2 = f2[-1] if model.it is not None else t.tf
-            seed_i = [seed, 10, r, starts[tracks.index(t)]]
-            s2, e2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, seed_i)
+            s2, e2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start])
             t.history.append(s2)
             if s2 > t.score:
                 t.rot, t.score, t.sp, t.sf, t.tf, t.est = u, s2, p2[i], f2[i], tf2, e2
@@ -237,6 +243,5 @@ def search(
     kept = max(tracks, key=lambda t: t.score)  # ties: the winner's track
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
     sp = (kept.sp @ kept.rot).astype(np.float32)
-    index = starts[tracks.index(kept)]
     hist = [t.history for t in tracks]
-    return SearchResult(sp, kept.sf, tp, kept.tf, index, scores, coarse, kept.rot, hist)
+    return SearchResult(sp, kept.sf, tp, kept.tf, kept.start, scores, coarse, kept.rot, hist)

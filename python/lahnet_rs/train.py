@@ -268,16 +268,25 @@ def validate(
     }
 
 
+def turn_by_truth(
+    source: np.ndarray, transform: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``source`` turned (about the origin) by the rotation of its ground truth
+    ``transform``, so it shares the target's orientation; the transform of the turned
+    source; the turn (4, 4)."""
+    turn = np.eye(4)
+    turn[:3, :3] = transform[:3, :3]
+    src = (source.astype(np.float64) @ turn[:3, :3].T).astype(np.float32)
+    return src, transform @ np.linalg.inv(turn), turn
+
+
 def turned_source(p: Any) -> tuple[Any, np.ndarray]:
-    """The pair with its source turned (about the origin) by the ground-truth rotation,
-    both clouds in one orientation as ``pair_orientation: aligned`` trains them, and the
-    turn (4, 4)."""
+    """The pair with its source turned by :func:`turn_by_truth`, both clouds in one
+    orientation as ``pair_orientation: aligned`` trains them, and the turn (4, 4)."""
     from dataclasses import replace
 
-    turn = np.eye(4)
-    turn[:3, :3] = p.transform[:3, :3]
-    src = (p.source.astype(np.float64) @ turn[:3, :3].T).astype(np.float32)
-    return replace(p, source=src, transform=p.transform @ np.linalg.inv(turn)), turn
+    src, transform, turn = turn_by_truth(p.source, p.transform)
+    return replace(p, source=src, transform=transform), turn
 
 
 def validation_fmr(
