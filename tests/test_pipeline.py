@@ -122,7 +122,10 @@ def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:
     assert np.asarray(out["transform"]).shape == (4, 4)
     np.testing.assert_allclose(np.loadtxt(tmp_path / "t.txt"), out["transform"], atol=1e-9)
     assert main([*args, "--save-transformed", str(tmp_path / "moved.ply")]) == 0
-    assert "transform (source -> target)" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "transform (source -> target)" in printed and "about the levelled up" in printed
+    assert main([*args, "--level", "axis"]) == 0
+    assert "about the y axis" in capsys.readouterr().out
     moved = lr.read_points(tmp_path / "moved.ply")
     t = np.asarray(out["transform"])
     np.testing.assert_allclose(moved, room @ t[:3, :3].T + t[:3, 3], atol=1e-4)

@@ -97,16 +97,19 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monke
     """The source turned 150° about y and tilted 25° about x, which no yaw candidate
     undoes: the search keeps the nearest yaw, and one re-orientation describes the source
     turned by that candidate's estimated full rotation, which is the true one within a few
-    degrees and agrees far better than any yaw candidate. Voxels stay in the source's frame."""
+    degrees and agrees far better than any yaw candidate. Voxels stay in the source's frame.
+    The yaws are about the fixed axis here (``level=False``): this fragment's camera is
+    already pitched 31°, and 25° more puts gravity beyond the up estimate's 45° reach
+    (lahnet_rs.up), where it would level by a wall."""
     p = real_pair
     c, s = np.cos(np.radians(25)), np.sin(np.radians(25))
     turn = yaw_rotations(12)[5] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     src = (p.source @ turn.T).astype(np.float32)
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
-    plain = search(model, src, p.target, voxel_size=0.05, reorient=0)
+    plain = search(model, src, p.target, voxel_size=0.05, reorient=0, level=False)
     assert all(h == [] for h in plain.reorient_scores) and plain.index in (6, 7, 8)
     np.testing.assert_allclose(plain.rotation, yaw_rotations(12)[plain.index])
-    r = search(model, src, p.target, voxel_size=0.05)  # the default: one round
+    r = search(model, src, p.target, voxel_size=0.05, level=False)  # the default: one round
     assert r.scores == plain.scores and r.coarse_scores == plain.coarse_scores
     assert r.reorient_scores[0][0] > 1.5 * max(r.scores)  # the winner's, first
     assert {k for k, v in enumerate(r.scores) if v > 0} <= set(_to_score(r.coarse_scores))
@@ -122,13 +125,45 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monke
     import lahnet_rs.rotation_search as rs
 
     monkeypatch.setattr(rs, "CONFIDENT_INLIERS", 10**9)
-    both = search(model, src, p.target, voxel_size=0.05)
+    both = search(model, src, p.target, voxel_size=0.05, level=False)
     assert all(v > 0 for v in both.scores) and len(both.reorient_scores) == 2
     found[:3, :3] = both.rotation
     assert rre(found, truth) < 5
     monkeypatch.undo()
-    reg = lr.register(src, p.target)
+    reg = lr.register(src, p.target, level=False)
     want = p.transform @ np.linalg.inv(np.block([[turn, np.zeros((3, 1))], [0, 0, 0, 1]]))
     assert rre(reg.transform, want) < 5 and rte(reg.transform, want) < 0.1
     with pytest.raises(ValueError, match="reorient"):
         search(model, src, p.target, voxel_size=0.05, reorient=-1)
+
+
+def test_levelling_takes_a_camera_pitch_out_of_the_candidates(real_pair):
+    """The source turned 150° about y and pitched -40° about x: no yaw about the fixed axis
+    comes within 30° of the truth, but the yaws about the two clouds' estimated up
+    directions do, before any re-orientation; register then recovers the pose."""
+    p = real_pair
+    c, s = np.cos(np.radians(-40)), np.sin(np.radians(-40))
+    turn = yaw_rotations(12)[5] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    src = (p.source @ turn.T).astype(np.float32)
+    truth = np.eye(4)
+    truth[:3, :3] = p.transform[:3, :3] @ turn.T
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    flat = search(model, src, p.target, voxel_size=0.05, reorient=0, level=False)
+    assert flat.ups is None
+    best_flat = min(rre(_homog(r), truth) for r in yaw_rotations(12))
+    assert best_flat > 30
+    lev = search(model, src, p.target, voxel_size=0.05, reorient=0)
+    assert lev.ups is not None and all(u.estimated for u in lev.ups)
+    assert rre(_homog(lev.rotation), truth) < 20
+    assert max(lev.scores) > 1.5 * max(flat.scores)
+    reg = lr.register(src, p.target)
+    want = p.transform @ np.linalg.inv(_homog(turn))
+    assert rre(reg.transform, want) < 5 and rte(reg.transform, want) < 0.1
+    with pytest.raises(TypeError, match="level"):
+        search(model, src, p.target, voxel_size=0.05, level="yes")
+
+
+def _homog(r: np.ndarray) -> np.ndarray:
+    t = np.eye(4)
+    t[:3, :3] = r
+    return t

@@ -165,6 +165,7 @@ def register_command(args: argparse.Namespace) -> int:
         rotation_search=args.rotation_search,
         up_axis="xyz".index(args.up_axis),
         reorient=args.reorient,
+        level=args.level == "estimate",
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -199,9 +200,10 @@ def register_command(args: argparse.Namespace) -> int:
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
     )
     if reg.search_yaw is not None:
+        about = "levelled up" if args.level == "estimate" else f"{args.up_axis} axis"
         print(
             f"rotation search: kept the source turned {reg.search_yaw:.0f} deg about the "
-            f"{args.up_axis} axis ({max(reg.search_scores)} inliers; "
+            f"{about} ({max(reg.search_scores)} inliers; "
             f"{len(reg.search_scores)} candidates)"
         )
     print("timings: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items()))
@@ -257,6 +259,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         max_pairs=args.max_pairs,
         rotation_search=args.rotation_search,
         reorient=args.reorient,
+        level=args.level == "estimate",
     )
     summary = evaluate(cfg, progress=not args.no_progress)
     if summary is None:
@@ -314,6 +317,13 @@ def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> 
         default=DEFAULT_REORIENT,
         help="after the rotation search, describe the source again turned by the kept "
         "estimate's rotation this many times (0: not)",
+    )
+    p.add_argument(
+        "--level",
+        choices=("estimate", "axis"),
+        default="estimate",
+        help="yaw candidates about each cloud's up direction estimated from its horizontal "
+        "surfaces (estimate) or about the fixed up axis (axis)",
     )
 
 

@@ -61,6 +61,7 @@ class EvalConfig:
     # camera's y axis; default 12 for lahnet indoors, 1 (off) for FPFH and KITTI.
     rotation_search: int | None = None
     reorient: int = DEFAULT_REORIENT  # re-orientation rounds after the search
+    level: bool = True  # yaws about each cloud's estimated up direction (up.py)
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -108,6 +109,8 @@ class EvalConfig:
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
+        if not isinstance(self.level, bool):
+            raise TypeError(f"level must be a bool, got {type(self.level).__name__}")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -237,6 +240,7 @@ class Features:
             steps=steps,
             device=self.cfg.device,
             reorient=self.cfg.reorient,
+            level=self.cfg.level,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

@@ -251,6 +251,7 @@ def register(
     rotation_search: int = DEFAULT_ROTATION_SEARCH,
     up_axis: int = 1,
     reorient: int = DEFAULT_REORIENT,
+    level: bool = True,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -266,7 +267,9 @@ def register(
     under that many yaw rotations about coordinate ``up_axis`` (1 = y, an upright camera's
     down axis; 2 = z for LiDAR) and keeps the best-agreeing candidate
     (:mod:`lahnet_rs.rotation_search`; 1 switches it off), then describes it ``reorient``
-    more times turned by the kept estimate's rotation (0: not).
+    more times turned by the kept estimate's rotation (0: not); with ``level`` the yaws are
+    about each cloud's up direction estimated from its horizontal surfaces
+    (:mod:`lahnet_rs.up`) instead of the fixed axis.
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -285,6 +288,7 @@ def register(
         axis=up_axis,
         device=device,
         reorient=reorient,
+        level=level,
     )
     sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
     steps = len(r.scores)

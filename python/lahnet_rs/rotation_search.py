@@ -61,7 +61,8 @@ class SearchResult:
     coarse winner spared) and every candidate's coarse score, and the rotation the
     kept source features were computed under (``rotation``; the yaw candidate's or a
     re-orientation's) with the re-orientation scores: one list per re-oriented candidate,
-    the winner's first, then a far rival's when the coarse stage was undecided."""
+    the winner's first, then a far rival's when the coarse stage was undecided; ``ups``:
+    the source's and the target's :class:`~lahnet_rs.up.Up` when the clouds were levelled."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -72,6 +73,7 @@ class SearchResult:
     coarse_scores: list[int] | None = None
     rotation: np.ndarray | None = None
     reorient_scores: list[list[int]] | None = None
+    ups: tuple[Any, Any] | None = None
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -175,6 +177,7 @@ def search(
     axis: int = 1,
     device: Any = None,
     reorient: int = DEFAULT_REORIENT,
+    level: bool = True,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -186,13 +189,21 @@ def search(
     taken out too) and that copy replaces the kept one when it scores higher. When the
     coarse stage was undecided, the best candidate more than one step from the winner is
     re-oriented too and the highest-scoring copy of either is kept: a right orientation
-    gains many inliers by it, a wrong one does not."""
+    gains many inliers by it, a wrong one does not.
+
+    With ``level`` the yaws are about each cloud's estimated up direction
+    (:func:`lahnet_rs.up.estimate_up`) instead of the fixed axis: candidate ``k`` turns
+    the source by ``L_t^T Y_k L_s``, where ``L`` levels a cloud's up onto the axis, so a
+    camera pitched differently in the two clouds costs no candidate its accuracy."""
     from ._validate import as_device
     from .geometry import voxel_downsample
     from .model import extract_features
+    from .up import estimate_up, leveling
 
     if device is not None:
         model = model.to(as_device(device))
+    if not isinstance(level, bool):
+        raise TypeError(f"level must be a bool, got {type(level).__name__}")
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -201,6 +212,11 @@ def search(
     # quarter voxel (kept points are input points, so the voxels barely change).
     src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
     tgt = np.asarray(target, np.float32)
+    ups = None
+    if level:
+        ups = (estimate_up(src, voxel_size, axis), estimate_up(tgt, voxel_size, axis))
+        ls, lt = (leveling(u.direction, axis) for u in ups)
+        rots = np.einsum("ji,kjl,lm->kim", lt, rots, ls)  # L_t^T Y_k L_s
     clouds = [(src @ r.T).astype(np.float32) for r in rots] + [tgt]
     pts, feats = _features(model, clouds, voxel_size, partner=len(rots))
     tp, tf = pts[-1], feats[-1]
@@ -244,4 +260,4 @@ def search(
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
     sp = (kept.sp @ kept.rot).astype(np.float32)
     hist = [t.history for t in tracks]
-    return SearchResult(sp, kept.sf, tp, kept.tf, kept.start, scores, coarse, kept.rot, hist)
+    return SearchResult(sp, kept.sf, tp, kept.tf, kept.start, scores, coarse, kept.rot, hist, ups)
