@@ -3,10 +3,11 @@
 Indoors, floors, counters and table tops are horizontal, so the normals of planar patches
 pile up along gravity. A mean shift of the (sign-folded) normals that starts at the frame's
 nominal up axis and narrows its window converges to that pile. A handheld camera is only
-roughly upright: on the redkitchen dev-train pairs the camera's y axes of two fragments
-disagree by 19° (median, 39° at the 90th percentile) once the ground truth aligns them,
-while the estimated up directions agree to 1.3° (2.5°), with none above 15°
-(docs/evaluation.md, "Levelling")."""
+roughly upright: on the redkitchen dev-train 3DMatch pairs the camera's y axes of two
+fragments disagree by 14.4° (median; 28.3° at the 90th percentile) once the ground truth
+aligns them, while the estimated up directions agree to 1.1° (2.3°; at most 3.8°)
+(docs/evaluation.md, "Levelling"). A camera pitched more than about 45° from level is out
+of the first window's reach: the mean shift then settles on a wall."""
 
 from __future__ import annotations
 
