@@ -118,6 +118,10 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
         assert pairs[row["key"]].i == row["i"]
     with pytest.raises(ValueError, match="estimate_on"):
         evaluate(cfg(bench, weights, out, estimator="sc2"), progress=False)
+    with pytest.raises(ValueError, match="search_scorer"):
+        cfg(bench, weights, tmp_path / "s", search_scorer="mac")
+    with pytest.raises(TypeError, match="level"):
+        cfg(bench, weights, tmp_path / "s", level="estimate")
     torch.manual_seed(1)
     lr.LAHNet(**json.loads((Path(str(weights) + ".json")).read_text())["config"]).save(
         tmp_path / "w2"

@@ -86,6 +86,15 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
     r = search(model, src, p.target, voxel_size=0.05)
     assert r.index in (6, 7, 8)  # within 30° of 210° = -150°, which turns the source back
     assert r.scores[r.index] == max(r.scores) > 2 * r.scores[0] and len(r.scores) == 12
+    # RANSAC on mutual matches as the full score agrees; sc2 over every nearest feature
+    # counts more inliers on this well-overlapping pair
+    rr = search(model, src, p.target, voxel_size=0.05, scorer="ransac")
+    assert rr.index in (6, 7, 8) and rr.coarse_scores == r.coarse_scores
+    assert max(r.scores) > max(rr.scores) > 0
+    with pytest.raises(ValueError, match="scorer"):
+        search(model, src, p.target, voxel_size=0.05, scorer="mac")
+    with pytest.raises(ValueError, match="scorer"):
+        lr.register(src, p.target, search_scorer="mac")
     # the chosen voxels are reported in the source's own frame: they are points of src
     from scipy.spatial import cKDTree
 
@@ -100,16 +109,18 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monke
     degrees and agrees far better than any yaw candidate. Voxels stay in the source's frame.
     The yaws are about the fixed axis here (``level=False``): this fragment's camera is
     already pitched 31°, and 25° more puts gravity beyond the up estimate's 45° reach
-    (lahnet_rs.up), where it would level by a wall."""
+    (lahnet_rs.up), where it would level by a wall. Scores are RANSAC's on mutual matches,
+    as the score ratios below were set for."""
+    fixed = {"level": False, "scorer": "ransac"}
     p = real_pair
     c, s = np.cos(np.radians(25)), np.sin(np.radians(25))
     turn = yaw_rotations(12)[5] @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
     src = (p.source @ turn.T).astype(np.float32)
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
-    plain = search(model, src, p.target, voxel_size=0.05, reorient=0, level=False)
+    plain = search(model, src, p.target, voxel_size=0.05, reorient=0, **fixed)
     assert all(h == [] for h in plain.reorient_scores) and plain.index in (6, 7, 8)
     np.testing.assert_allclose(plain.rotation, yaw_rotations(12)[plain.index])
-    r = search(model, src, p.target, voxel_size=0.05, level=False)  # the default: one round
+    r = search(model, src, p.target, voxel_size=0.05, **fixed)  # the default: one round
     assert r.scores == plain.scores and r.coarse_scores == plain.coarse_scores
     assert r.reorient_scores[0][0] > 1.5 * max(r.scores)  # the winner's, first
     assert {k for k, v in enumerate(r.scores) if v > 0} <= set(_to_score(r.coarse_scores))
@@ -125,12 +136,12 @@ def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monke
     import lahnet_rs.rotation_search as rs
 
     monkeypatch.setattr(rs, "CONFIDENT_INLIERS", 10**9)
-    both = search(model, src, p.target, voxel_size=0.05, level=False)
+    both = search(model, src, p.target, voxel_size=0.05, **fixed)
     assert all(v > 0 for v in both.scores) and len(both.reorient_scores) == 2
     found[:3, :3] = both.rotation
     assert rre(found, truth) < 5
     monkeypatch.undo()
-    reg = lr.register(src, p.target, level=False)
+    reg = lr.register(src, p.target, level=False, search_scorer="ransac")
     want = p.transform @ np.linalg.inv(np.block([[turn, np.zeros((3, 1))], [0, 0, 0, 1]]))
     assert rre(reg.transform, want) < 5 and rte(reg.transform, want) < 0.1
     with pytest.raises(ValueError, match="reorient"):

@@ -166,6 +166,7 @@ def register_command(args: argparse.Namespace) -> int:
         up_axis="xyz".index(args.up_axis),
         reorient=args.reorient,
         level=args.level == "estimate",
+        search_scorer=args.search_scorer,
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -260,6 +261,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         rotation_search=args.rotation_search,
         reorient=args.reorient,
         level=args.level == "estimate",
+        search_scorer=args.search_scorer,
     )
     summary = evaluate(cfg, progress=not args.no_progress)
     if summary is None:
@@ -324,6 +326,13 @@ def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> 
         default="estimate",
         help="yaw candidates about each cloud's up direction estimated from its horizontal "
         "surfaces (estimate) or about the fixed up axis (axis)",
+    )
+    p.add_argument(
+        "--search-scorer",
+        choices=("sc2", "ransac"),
+        default="sc2",
+        help="what the rotation search's full candidate scores count: sc2 inliers among "
+        "every nearest feature, or RANSAC inliers among mutual matches",
     )
 
 

@@ -62,6 +62,7 @@ class EvalConfig:
     rotation_search: int | None = None
     reorient: int = DEFAULT_REORIENT  # re-orientation rounds after the search
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
+    search_scorer: str = "sc2"  # what the search's full scores count (rotation_search.py)
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -111,6 +112,8 @@ class EvalConfig:
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         if not isinstance(self.level, bool):
             raise TypeError(f"level must be a bool, got {type(self.level).__name__}")
+        if self.search_scorer not in ("sc2", "ransac"):
+            raise ValueError(f"search_scorer must be sc2 or ransac, got {self.search_scorer!r}")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -241,6 +244,7 @@ class Features:
             device=self.cfg.device,
             reorient=self.cfg.reorient,
             level=self.cfg.level,
+            scorer=self.cfg.search_scorer,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

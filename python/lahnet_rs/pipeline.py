@@ -21,7 +21,7 @@ from .correspond import as_transform, mutual_matches
 from .io import read_points
 from .ransac import RansacResult, ransac
 from .ransac import estimator as get_estimator
-from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, search
+from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, DEFAULT_SCORER, search
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -252,6 +252,7 @@ def register(
     up_axis: int = 1,
     reorient: int = DEFAULT_REORIENT,
     level: bool = True,
+    search_scorer: str = DEFAULT_SCORER,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -269,7 +270,8 @@ def register(
     (:mod:`lahnet_rs.rotation_search`; 1 switches it off), then describes it ``reorient``
     more times turned by the kept estimate's rotation (0: not); with ``level`` the yaws are
     about each cloud's up direction estimated from its horizontal surfaces
-    (:mod:`lahnet_rs.up`) instead of the fixed axis.
+    (:mod:`lahnet_rs.up`) instead of the fixed axis; ``search_scorer`` is what the search's
+    full scores count (``"sc2"``: sc2 inliers among every nearest feature; ``"ransac"``).
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -289,6 +291,7 @@ def register(
         device=device,
         reorient=reorient,
         level=level,
+        scorer=search_scorer,
     )
     sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
     steps = len(r.scores)

@@ -52,6 +52,10 @@ DEFAULT_REORIENT = 1
 COARSE_POINTS = 2000
 CONFIDENT_INLIERS = 20
 CONFIDENT_RATIO = 2.0
+#: What the full scores and re-orientations count: sc2's inliers among every nearest
+#: feature (a steadier count at low overlap than RANSAC's among mutual matches;
+#: docs/evaluation.md, "Scoring") or ``"ransac"``.
+DEFAULT_SCORER = "sc2"
 
 
 @dataclass
@@ -107,19 +111,24 @@ def _score(
     num_points: int,
     distance: float,
     seed: list[int],
+    scorer: str = "ransac",
 ) -> tuple[int, np.ndarray]:
-    """RANSAC inliers among the mutual matches of ``num_points`` sampled source voxels
-    with the target sample ``ti``, and the estimate (identity when there are none). Each
-    score draws from its own ``seed``, so it does not depend on which others are scored."""
+    """Inliers of ``num_points`` sampled source voxels matched with the target sample
+    ``ti``, and the estimate (identity when there are none): ``"ransac"`` on the mutual
+    matches, ``"sc2"`` on every nearest feature. Each score draws from its own ``seed``,
+    so it does not depend on which others are scored."""
     from .correspond import mutual_matches
-    from .ransac import ransac
+    from .ransac import ransac, sc2
 
     rng = np.random.default_rng(seed)
     si = rng.choice(len(pts), min(num_points, len(pts)), replace=False)
-    c = mutual_matches(feats[si], tf[ti])
+    c = mutual_matches(feats[si], tf[ti], mutual=scorer == "ransac")
     if len(c) < 3:
         return 0, np.eye(4)
     c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
+    if scorer == "sc2":
+        est = sc2(pts, tp, c, distance=distance)
+        return int(est.inliers.sum()), est.transform
     r = ransac(
         pts, tp, c, distance=distance, max_iterations=10_000, seed=int(rng.integers(1 << 31))
     )
@@ -178,6 +187,7 @@ def search(
     device: Any = None,
     reorient: int = DEFAULT_REORIENT,
     level: bool = True,
+    scorer: str = DEFAULT_SCORER,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -194,7 +204,11 @@ def search(
     With ``level`` the yaws are about each cloud's estimated up direction
     (:func:`lahnet_rs.up.estimate_up`) instead of the fixed axis: candidate ``k`` turns
     the source by ``L_t^T Y_k L_s``, where ``L`` levels a cloud's up onto the axis, so a
-    camera pitched differently in the two clouds costs no candidate its accuracy."""
+    camera pitched differently in the two clouds costs no candidate its accuracy.
+
+    The coarse stage scores with RANSAC on mutual matches (what its thresholds were set
+    on); the full scores and the re-orientations with ``scorer``: ``"sc2"`` on every
+    nearest feature (the default) or ``"ransac"`` on the mutual ones."""
     from ._validate import as_device
     from .geometry import voxel_downsample
     from .model import extract_features
@@ -204,6 +218,8 @@ def search(
         model = model.to(as_device(device))
     if not isinstance(level, bool):
         raise TypeError(f"level must be a bool, got {type(level).__name__}")
+    if scorer not in ("sc2", "ransac"):
+        raise ValueError(f"scorer must be sc2 or ransac, got {scorer!r}")
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -230,7 +246,9 @@ def search(
     scores, ests = [0] * len(rots), {}
     full = _to_score(coarse)
     for k in full:
-        scores[k], ests[k] = _score(pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k])
+        scores[k], ests[k] = _score(
+            pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k], scorer
+        )
     best = int(np.argmax(scores))  # ties: the lowest index
     starts = [best]
     rival = _rival(scores, best)
@@ -250,7 +268,9 @@ def search(
         p2, f2 = _features(model, copies, voxel_size, partner=len(copies) - 1)
         for i, (t, u) in enumerate(zip(live, turns, strict=True)):
             tf2 = f2[-1] if model.it is not None else t.tf
-            s2, e2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start])
+            s2, e2 = _score(
+                p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer
+            )
             t.history.append(s2)
             if s2 > t.score:
                 t.rot, t.score, t.sp, t.sf, t.tf, t.est = u, s2, p2[i], f2[i], tf2, e2
