@@ -227,7 +227,9 @@ def search(
     # Every turned copy is voxelised again; a dense scan first loses its duplicates at a
     # quarter voxel (kept points are input points, so the voxels barely change).
     src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
-    tgt = np.asarray(target, np.float32)
+    # voxelised once here: the up estimate and the network see the same voxels (voxelising
+    # again keeps every point, in order)
+    tgt = voxel_downsample(np.asarray(target, np.float32), voxel_size)
     ups = None
     if level:
         ups = (estimate_up(src, voxel_size, axis), estimate_up(tgt, voxel_size, axis))
