@@ -9,7 +9,7 @@ datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, `
 import importlib
 from typing import Any
 
-from . import gtlog, metrics
+from . import gtlog, metrics, up
 from ._native import LahnetError, __version__
 from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
 from .geometry import (
@@ -65,6 +65,7 @@ __all__ = [
     "register",
     "sc2",
     "set_num_threads",
+    "up",
     "voxel_downsample",
     "voxelize",
     "window_rms_radius",
