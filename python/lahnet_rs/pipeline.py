@@ -63,7 +63,7 @@ def icp(
 # docs/evaluation.md), per kind of correspondences: every nearest feature ("all", what
 # register gives sc2 by default) or mutual nearest features ("mutual"). Below either, an
 # estimate is most often wrong.
-VERDICT_THRESHOLDS: dict[str, tuple[int, float]] = {"all": (150, 0.04), "mutual": (40, 0.05)}
+VERDICT_THRESHOLDS: dict[str, tuple[int, float]] = {"all": (100, 0.05), "mutual": (40, 0.05)}
 MIN_INLIERS, MIN_INLIER_RATIO = VERDICT_THRESHOLDS["all"]
 MIN_ICP_FITNESS = 0.05  # share of source points with a target point after ICP
 
