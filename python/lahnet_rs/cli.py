@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -15,7 +16,7 @@ from . import __version__
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
-from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH
+from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, DEFAULT_SCORER, SCORERS
 from .threads import get_num_threads, set_num_threads
 
 
@@ -162,11 +163,8 @@ def register_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         estimator=args.estimator,
         mutual=args.mutual,
-        rotation_search=args.rotation_search,
         up_axis="xyz".index(args.up_axis),
-        reorient=args.reorient,
-        level=args.level == "estimate",
-        search_scorer=args.search_scorer,
+        **_search_options(args),
     )
     if args.out:
         np.savetxt(args.out, reg.transform, fmt="%.10f")
@@ -258,10 +256,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         missing=args.missing,
         device=args.device,
         max_pairs=args.max_pairs,
-        rotation_search=args.rotation_search,
-        reorient=args.reorient,
-        level=args.level == "estimate",
-        search_scorer=args.search_scorer,
+        **_search_options(args),
     )
     summary = evaluate(cfg, progress=not args.no_progress)
     if summary is None:
@@ -310,8 +305,19 @@ def train_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _search_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The rotation-search keywords that register and EvalConfig share, from _search_args."""
+    return {
+        "rotation_search": args.rotation_search,
+        "reorient": args.reorient,
+        "level": args.level == "estimate",
+        "search_scorer": args.search_scorer,
+    }
+
+
 def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> None:
-    """--rotation-search (its default and help differ by command) and --reorient."""
+    """--rotation-search (its default and help differ by command), --reorient, --level and
+    --search-scorer."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
     p.add_argument(
         "--reorient",
@@ -329,8 +335,8 @@ def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> 
     )
     p.add_argument(
         "--search-scorer",
-        choices=("sc2", "ransac"),
-        default="sc2",
+        choices=SCORERS,
+        default=DEFAULT_SCORER,
         help="what the rotation search's full candidate scores count: sc2 inliers among "
         "every nearest feature, or RANSAC inliers among mutual matches",
     )

@@ -33,7 +33,13 @@ from ._validate import integer
 from .correspond import mutual_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
-from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, search
+from .rotation_search import (
+    DEFAULT_REORIENT,
+    DEFAULT_ROTATION_SEARCH,
+    DEFAULT_SCORER,
+    check_options,
+    search,
+)
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 
@@ -62,7 +68,7 @@ class EvalConfig:
     rotation_search: int | None = None
     reorient: int = DEFAULT_REORIENT  # re-orientation rounds after the search
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
-    search_scorer: str = "sc2"  # what the search's full scores count (rotation_search.py)
+    search_scorer: str = DEFAULT_SCORER  # what the search's full scores count
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -110,10 +116,7 @@ class EvalConfig:
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
-        if not isinstance(self.level, bool):
-            raise TypeError(f"level must be a bool, got {type(self.level).__name__}")
-        if self.search_scorer not in ("sc2", "ransac"):
-            raise ValueError(f"search_scorer must be sc2 or ransac, got {self.search_scorer!r}")
+        check_options(self.level, self.search_scorer, "search_scorer")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 

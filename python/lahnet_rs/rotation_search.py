@@ -13,11 +13,14 @@ docs/evaluation.md).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ._validate import integer
+
+if TYPE_CHECKING:
+    from .up import Up
 
 #: Candidates of ``register`` and ``lahnet evaluate`` (indoors): 30° yaw steps, so some
 #: candidate is within 15° of the true yaw, inside what the descriptors tolerate.
@@ -56,6 +59,16 @@ CONFIDENT_RATIO = 2.0
 #: feature (a steadier count at low overlap than RANSAC's among mutual matches;
 #: docs/evaluation.md, "Scoring") or ``"ransac"``.
 DEFAULT_SCORER = "sc2"
+SCORERS = ("sc2", "ransac")
+
+
+def check_options(level: Any, scorer: Any, scorer_name: str = "scorer") -> None:
+    """Refuses a ``level`` that is not a bool and an unknown scorer (``scorer_name``: the
+    caller's name for it, for the message)."""
+    if not isinstance(level, bool):
+        raise TypeError(f"level must be a bool, got {type(level).__name__}")
+    if scorer not in SCORERS:
+        raise ValueError(f"{scorer_name} must be one of {', '.join(SCORERS)}, got {scorer!r}")
 
 
 @dataclass
@@ -77,7 +90,7 @@ class SearchResult:
     coarse_scores: list[int] | None = None
     rotation: np.ndarray | None = None
     reorient_scores: list[list[int]] | None = None
-    ups: tuple[Any, Any] | None = None
+    ups: tuple[Up, Up] | None = None
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -216,10 +229,7 @@ def search(
 
     if device is not None:
         model = model.to(as_device(device))
-    if not isinstance(level, bool):
-        raise TypeError(f"level must be a bool, got {type(level).__name__}")
-    if scorer not in ("sc2", "ransac"):
-        raise ValueError(f"scorer must be sc2 or ransac, got {scorer!r}")
+    check_options(level, scorer)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)

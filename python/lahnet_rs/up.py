@@ -52,12 +52,6 @@ def _normals(p: np.ndarray) -> np.ndarray:
     return v[flat, :, 0]
 
 
-def _axis(axis: int) -> np.ndarray:
-    e = np.zeros(3)
-    e[axis] = 1.0
-    return e
-
-
 def estimate_up(points: object, voxel_size: float, axis: int = 1) -> Up:
     """The up direction of ``points`` (N, 3): the mean shift of planar normals from the
     coordinate ``axis`` (1: y, a camera's; 2: z, a LiDAR's), on a ``voxel_size`` grid."""
@@ -65,7 +59,7 @@ def estimate_up(points: object, voxel_size: float, axis: int = 1) -> Up:
 
     p = as_points(points, "points")
     v = positive_float(voxel_size, "voxel_size")
-    e = _axis(integer(axis, "up_axis", minimum=0, maximum=2))
+    e = np.eye(3)[integer(axis, "up_axis", minimum=0, maximum=2)]
     p = voxel_downsample(p, v)
     if len(p) < NEIGHBOURS:
         return Up(e, 0, False)
@@ -84,7 +78,7 @@ def estimate_up(points: object, voxel_size: float, axis: int = 1) -> Up:
 
 def leveling(up: np.ndarray, axis: int = 1) -> np.ndarray:
     """The smallest rotation (3, 3) that turns unit ``up`` onto coordinate ``axis``."""
-    e = _axis(axis)
+    e = np.eye(3)[axis]
     u = np.asarray(up, np.float64) / np.linalg.norm(up)
     c = float(u @ e)
     k = np.cross(u, e)
@@ -92,7 +86,7 @@ def leveling(up: np.ndarray, axis: int = 1) -> np.ndarray:
     if s < 1e-12:  # parallel, or opposite: half a turn about an axis normal to e
         if c > 0:
             return np.eye(3)
-        k = _axis((axis + 1) % 3)
+        k = np.eye(3)[(axis + 1) % 3]
         return 2 * np.outer(k, k) - np.eye(3)
     k /= s
     kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
