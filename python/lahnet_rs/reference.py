@@ -201,7 +201,7 @@ def _power(
     """Power iteration. ``blocked`` sums each row in the order of the core's spectral score:
     left to right within each 8 columns; a pairwise tree over the 8 sums of each 64 columns;
     those word sums into 4 partial sums by word index mod 4, left to right; then
-    ``(p0 + p1) + (p2 + p3)``."""
+    ``(p0 + p1) + (p2 + p3)``; and stops once settled, as the core does."""
     v = np.ones(len(m))
 
     def word_sum(w: npt.NDArray[np.float64]) -> float:
@@ -222,7 +222,12 @@ def _power(
         norm = np.sqrt(_seq_sum(w * w))
         if norm == 0:
             return np.full(len(m), zero)
-        v = w / norm
+        w = w / norm
+        # the core's spectral score stops as SC2-PCR does (torch.allclose(new, last))
+        settled = blocked and bool(np.all(np.abs(w - v) <= 1e-8 + 1e-5 * np.abs(v)))
+        v = w
+        if settled:
+            break
     return v
 
 

@@ -97,42 +97,6 @@ impl Compatibility {
     fn get(&self, i: usize, j: usize) -> bool {
         self.bits[i * self.words + j / 64] >> (j % 64) & 1 == 1
     }
-
-    /// Calls `f(j)` for every `j` set in row `i`, ascending.
-    #[inline]
-    fn for_ones(&self, i: usize, mut f: impl FnMut(usize)) {
-        for (w, &word) in self.row(i).iter().enumerate() {
-            let mut x = word;
-            while x != 0 {
-                f(w * 64 + x.trailing_zeros() as usize);
-                x &= x - 1;
-            }
-        }
-    }
-
-    /// `|{m : C_im and C_mj}|`.
-    #[inline]
-    fn common(&self, i: usize, j: usize) -> u32 {
-        popcount_and(self.row(i), self.row(j))
-    }
-}
-
-/// Popcount of `a & b`, with the POPCNT instruction where the CPU has it.
-fn popcount_and(a: &[u64], b: &[u64]) -> u32 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("popcnt") {
-            // SAFETY: the CPU supports POPCNT (checked just above).
-            return unsafe { popcount_and_popcnt(a, b) };
-        }
-    }
-    a.iter().zip(b).map(|(x, y)| (x & y).count_ones()).sum()
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "popcnt")]
-unsafe fn popcount_and_popcnt(a: &[u64], b: &[u64]) -> u32 {
-    a.iter().zip(b).map(|(x, y)| (x & y).count_ones()).sum()
 }
 
 /// Source and target edge lengths of `(i, j)` in single precision (the order of operations
@@ -219,11 +183,19 @@ fn compat_row_generic(pairs: &Pairs, thr: f32, i: usize, row: &mut [u64]) {
             let dt = (tx * tx + ty * ty + tz * tz).sqrt();
             flags[b] = ((ds - dt).abs() < thr) as u8;
         }
-        *word = flags[..n]
-            .iter()
-            .enumerate()
-            .fold(0u64, |x, (b, &f)| x | (f as u64) << b);
+        flags[n..].fill(0);
+        *word = pack_flags(&flags);
     }
+}
+
+/// Bit `b` = `flags[b]` (each 0 or 1): eight flags at a time, gathered into one byte by a
+/// multiply (flag `i` of the eight lands on bit `56 + i`, no two partial products meet).
+#[inline(always)]
+fn pack_flags(flags: &[u8; 64]) -> u64 {
+    flags.chunks_exact(8).enumerate().fold(0u64, |x, (c, f)| {
+        let v = u64::from_le_bytes(f.try_into().expect("8 bytes"));
+        x | (v.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * c)
+    })
 }
 
 /// In-place transpose of a 64 x 64 bit matrix (row `r` = word `r`, column `c` = bit `c`):
@@ -244,7 +216,8 @@ fn transpose64(a: &mut [u64; 64]) {
     }
 }
 
-/// Leading eigenvector of `C` (power iteration from the all-ones vector, unit norm).
+/// Leading eigenvector of `C` (power iteration from the all-ones vector, unit norm; at most
+/// `iterations`, fewer once it has settled, see [`converged`]).
 ///
 /// A row sum reads the row byte by byte from a table of the 256 subset sums of each byte's
 /// eight entries of `v` (built per iteration, K/8 x 256 adds), so it costs K/8 lookups and
@@ -291,9 +264,22 @@ pub(crate) fn spectral_score(c: &Compatibility, iterations: usize) -> Vec<f64> {
         if norm == 0.0 {
             return vec![0.0; c.k];
         }
-        v = w.into_iter().map(|x| x / norm).collect();
+        let next: Vec<f64> = w.into_iter().map(|x| x / norm).collect();
+        let settled = converged(&next, &v);
+        v = next;
+        if settled {
+            break;
+        }
     }
     v
+}
+
+/// SC²-PCR's stop (`torch.allclose(new, last)`): `|new - last| <= 1e-8 + 1e-5 |last|`
+/// everywhere. On dense real sets the score settles in 5–7 of the 10 iterations.
+fn converged(new: &[f64], last: &[f64]) -> bool {
+    new.iter()
+        .zip(last)
+        .all(|(a, b)| (a - b).abs() <= 1e-8 + 1e-5 * b.abs())
 }
 
 /// Correspondences whose score is >= every score within `radius` of their source point,
@@ -355,10 +341,58 @@ fn top(s: usize, mut cand: Vec<(u32, usize)>, k: usize) -> Vec<usize> {
         .collect()
 }
 
-/// The two-stage consensus set of seed `s`.
-pub(crate) fn consensus(c: &Compatibility, s: usize, k1: usize, k2: usize) -> Vec<usize> {
-    let mut first: Vec<(u32, usize)> = Vec::new();
-    c.for_ones(s, |j| first.push((c.common(s, j), j)));
+/// Seeds whose first stage is computed together: each row `j` is read once for the group
+/// (the matrix does not fit in a core's cache, the group's rows do).
+const SEED_GROUP: usize = 8;
+
+/// Per seed `s` of `group`: `(SC2[s, j], j)` for every `j` compatible with `s`, ascending `j`.
+fn first_stage(c: &Compatibility, group: &[u32]) -> Vec<Vec<(u32, usize)>> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("popcnt") {
+            // SAFETY: the CPU supports AVX2 and POPCNT (checked just above).
+            return unsafe { first_stage_avx2(c, group) };
+        }
+    }
+    first_stage_generic(c, group)
+}
+
+/// The same loop compiled for AVX2: the popcounts inline and vectorise.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+unsafe fn first_stage_avx2(c: &Compatibility, group: &[u32]) -> Vec<Vec<(u32, usize)>> {
+    first_stage_generic(c, group)
+}
+
+#[inline(always)]
+fn first_stage_generic(c: &Compatibility, group: &[u32]) -> Vec<Vec<(u32, usize)>> {
+    let mut out = vec![Vec::new(); group.len()];
+    for w in 0..c.words {
+        let mut any = group.iter().fold(0u64, |x, &s| x | c.row(s as usize)[w]);
+        while any != 0 {
+            let j = w * 64 + any.trailing_zeros() as usize;
+            any &= any - 1;
+            let rj = c.row(j);
+            for (g, &s) in group.iter().enumerate() {
+                let rs = c.row(s as usize);
+                if rs[w] >> (j % 64) & 1 == 1 {
+                    let n: u32 = rs.iter().zip(rj).map(|(x, y)| (x & y).count_ones()).sum();
+                    out[g].push((n, j));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The second stage of seed `s` from its first-stage candidates.
+fn second_stage(
+    c: &Compatibility,
+    s: usize,
+    first: Vec<(u32, usize)>,
+    k1: usize,
+    k2: usize,
+) -> Vec<usize> {
     let set1 = top(s, first, k1);
     // Inside set1 every member is compatible with s, so SC2_local[s, m] counts the other
     // members compatible with m.
@@ -370,6 +404,25 @@ pub(crate) fn consensus(c: &Compatibility, s: usize, k1: usize, k2: usize) -> Ve
         })
         .collect();
     top(s, second, k2)
+}
+
+/// The two-stage consensus sets of `seeds`, in their order.
+pub(crate) fn consensus_sets(
+    c: &Compatibility,
+    seeds: &[u32],
+    k1: usize,
+    k2: usize,
+) -> Vec<Vec<usize>> {
+    seeds
+        .par_chunks(SEED_GROUP)
+        .flat_map_iter(|group| {
+            let firsts = first_stage(c, group);
+            group
+                .iter()
+                .zip(firsts)
+                .map(move |(&s, first)| second_stage(c, s as usize, first, k1, k2))
+        })
+        .collect()
 }
 
 /// Weights of a consensus set: leading eigenvector of its soft compatibility.
@@ -457,10 +510,10 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
     let max_seeds = ((prm.seed_ratio * k as f64).ceil() as usize).max(1);
     let seeds = pick_seeds(&pairs, &score, prm.nms_radius, max_seeds);
     let d2 = (prm.distance * prm.distance) as f32;
-    let hyps: Vec<(Vec<u32>, Hypothesis)> = seeds
-        .par_iter()
-        .map(|&s| {
-            let set = consensus(&c, s as usize, prm.k1, prm.k2);
+    let sets = consensus_sets(&c, &seeds, prm.k1, prm.k2);
+    let hyps: Vec<(Vec<u32>, Hypothesis)> = sets
+        .into_par_iter()
+        .map(|set| {
             let w = set_weights(&pairs, &set, prm.compat_distance, prm.power_iterations);
             let p: Vec<_> = set.iter().map(|&i| pairs.p[i]).collect();
             let q: Vec<_> = set.iter().map(|&i| pairs.q[i]).collect();
@@ -541,6 +594,17 @@ mod tests {
                 assert_eq!(c.get(i, j), i != j);
             }
         }
+    }
+
+    #[test]
+    fn spectral_score_stops_once_settled() {
+        // Half inliers: the score settles well inside 10 iterations, so any larger cap
+        // returns the same bits (without the stop, more iterations keep moving the last bits).
+        let (src, tgt, corr, _) = scene(1500, 0.5, 8);
+        let c = compatibility(&Pairs::new(&src, &tgt, &corr), 0.1);
+        let ten = spectral_score(&c, 10);
+        assert_eq!(ten, spectral_score(&c, 1000));
+        assert_ne!(ten, spectral_score(&c, 2));
     }
 
     #[test]
@@ -675,10 +739,7 @@ mod timing {
         let seeds = pick_seeds(&pairs, &score, 0.1, 1000);
         eprintln!("seeds {:?} {}", t.elapsed(), seeds.len());
         let t = std::time::Instant::now();
-        let sets: Vec<_> = seeds
-            .par_iter()
-            .map(|&s| consensus(&c, s as usize, 30, 20))
-            .collect();
+        let sets = consensus_sets(&c, &seeds, 30, 20);
         eprintln!("consensus {:?} {}", t.elapsed(), sets.len());
         let t = std::time::Instant::now();
         sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();

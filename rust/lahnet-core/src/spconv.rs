@@ -21,8 +21,12 @@ use rayon::prelude::*;
 const ROW_BLOCK: usize = 512;
 /// Pairs per GEMM of the weight gradient.
 const GRAD_CHUNK: usize = 1024;
-/// Layers with `c_in * c_out` up to this run the direct FMA loop; wider ones a GEMM.
+/// Layers of other widths with `c_in * c_out` up to this run the plain FMA loop; wider
+/// ones a GEMM.
 const DIRECT_MAX: usize = 512;
+/// The register-blocked loop runs while one offset's weights (`c_in * c_out` values) stay
+/// in a 32 KiB L1 cache.
+const DIRECT_BYTES: usize = 32 * 1024;
 /// The same for the weight gradient, whose rank-1 loop is slower than its GEMM sooner
 /// (measured: 16 x 16 channels, 4x slower than the gathered GEMM).
 const GRAD_DIRECT_MAX: usize = 64;
@@ -256,39 +260,85 @@ impl<T: Real> Conv<'_, T> {
     #[inline(always)]
     fn block_any(&self, r0: usize, out: &mut [T]) {
         let r1 = r0 + out.len() / self.c_out;
-        if self.c_in * self.c_out <= DIRECT_MAX {
-            match self.c_out {
-                8 => self.direct::<8>(r0, r1, out),
-                16 => self.direct::<16>(r0, r1, out),
-                32 => self.direct::<32>(r0, r1, out),
-                _ => self.direct_dyn(r0, r1, out),
-            }
-        } else {
-            self.gathered(r0, r1, out)
+        // P pairs at a time share each weight row and keep P x N accumulators in registers
+        // (about 8 AVX2 registers' worth). Measured on the shipped model's layers: faster
+        // than the gathered GEMM for every width up to 64 output channels while W[k] fits
+        // in L1; wider outputs keep the GEMM.
+        let wide = std::mem::size_of::<T>() > 4;
+        let fits = self.c_in * self.c_out * std::mem::size_of::<T>() <= DIRECT_BYTES;
+        match (self.c_out, wide) {
+            (8, false) if fits => self.direct::<8, 8>(r0, r1, out),
+            (8, true) if fits => self.direct::<8, 4>(r0, r1, out),
+            (16, false) if fits => self.direct::<16, 4>(r0, r1, out),
+            (16, true) if fits => self.direct::<16, 2>(r0, r1, out),
+            (32, false) if fits => self.direct::<32, 2>(r0, r1, out),
+            (32, true) if fits => self.direct::<32, 1>(r0, r1, out),
+            (64, false) if fits => self.direct::<64, 1>(r0, r1, out),
+            _ if self.c_in * self.c_out <= DIRECT_MAX => self.direct_dyn(r0, r1, out),
+            _ => self.gathered(r0, r1, out),
         }
     }
 
-    /// Per pair: the output row in registers, `W[k]` hot in L1 for the whole offset.
+    /// Per group of `P` pairs of one offset (distinct output rows): their output rows in
+    /// registers, `W[k]` hot in L1 for the whole offset and each of its rows loaded once
+    /// for the `P` pairs. Every output still sums its terms in the order of the one-pair
+    /// loop (offsets ascending, input channels ascending), so the result is the same.
     #[inline(always)]
-    fn direct<const N: usize>(&self, r0: usize, r1: usize, out: &mut [T]) {
+    fn direct<const N: usize, const P: usize>(&self, r0: usize, r1: usize, out: &mut [T]) {
         let (c_in, p) = (self.c_in, self.pairs);
         for k in 0..p.volume() {
             let (lo, hi) = p.span(k, r0, r1);
             let wk = &self.w[k * c_in * N..(k + 1) * c_in * N];
-            for q in lo..hi {
-                let r = p.rows[q] as usize - r0;
-                let j = p.cols[q] as usize;
-                let xr = &self.x[j * c_in..(j + 1) * c_in];
-                let dst: &mut [T; N] = (&mut out[r * N..(r + 1) * N]).try_into().expect("N");
-                let mut acc = *dst;
-                for (a, wr) in xr.iter().zip(wk.chunks_exact(N)) {
-                    for o in 0..N {
-                        acc[o] = wr[o].fma(*a, acc[o]);
+            let mut q = lo;
+            while q + P <= hi {
+                let rows: [usize; P] = std::array::from_fn(|i| p.rows[q + i] as usize - r0);
+                // rows are sorted within an offset: a repeated row would be adjacent
+                if (1..P).any(|i| rows[i] == rows[i - 1]) {
+                    self.direct_one::<N>(q, wk, r0, out);
+                    q += 1;
+                    continue;
+                }
+                let xs: [&[T]; P] = std::array::from_fn(|i| {
+                    let j = p.cols[q + i] as usize;
+                    &self.x[j * c_in..(j + 1) * c_in]
+                });
+                let mut acc: [[T; N]; P] =
+                    std::array::from_fn(|i| out[rows[i] * N..][..N].try_into().expect("N"));
+                for (c, wr) in wk.chunks_exact(N).enumerate() {
+                    let wr: &[T; N] = wr.try_into().expect("N");
+                    for i in 0..P {
+                        let a = xs[i][c];
+                        for o in 0..N {
+                            acc[i][o] = wr[o].fma(a, acc[i][o]);
+                        }
                     }
                 }
-                *dst = acc;
+                for i in 0..P {
+                    out[rows[i] * N..][..N].copy_from_slice(&acc[i]);
+                }
+                q += P;
+            }
+            for q in q..hi {
+                self.direct_one::<N>(q, wk, r0, out);
             }
         }
+    }
+
+    /// Pair `q` alone: its output row in registers.
+    #[inline(always)]
+    fn direct_one<const N: usize>(&self, q: usize, wk: &[T], r0: usize, out: &mut [T]) {
+        let (c_in, p) = (self.c_in, self.pairs);
+        let r = p.rows[q] as usize - r0;
+        let j = p.cols[q] as usize;
+        let xr = &self.x[j * c_in..(j + 1) * c_in];
+        let dst: &mut [T; N] = (&mut out[r * N..(r + 1) * N]).try_into().expect("N");
+        let mut acc = *dst;
+        for (a, wr) in xr.iter().zip(wk.chunks_exact(N)) {
+            for o in 0..N {
+                acc[o] = wr[o].fma(*a, acc[o]);
+            }
+        }
+        *dst = acc;
     }
 
     #[inline(always)]
@@ -625,8 +675,17 @@ mod tests {
 
     #[test]
     fn conv_matches_the_definition_direct_and_gathered() {
-        // (1, 16), (4, 8), (16, 32) run the direct loop; (7, 100), (32, 64) the GEMM.
-        for &(c_in, c_out) in &[(1, 16), (4, 8), (3, 5), (16, 32), (7, 100), (32, 64)] {
+        // f64: (1, 16), (4, 8), (16, 32), (40, 32) the register-blocked loop, (3, 5) the plain
+        // one, (7, 100), (32, 64) the GEMM.
+        for &(c_in, c_out) in &[
+            (1, 16),
+            (4, 8),
+            (3, 5),
+            (16, 32),
+            (40, 32),
+            (7, 100),
+            (32, 64),
+        ] {
             let p = random_pairs(700, 1300, 27, 7, false);
             let x = dense(700 * c_in, 1, |v| v);
             let w = dense(27 * c_in * c_out, 2, |v| v);
@@ -641,6 +700,51 @@ mod tests {
                 &conv(&g, c_in, &w, c_out, &t).unwrap(),
                 &reference(&g, c_in, &w, c_out, &t),
             );
+        }
+    }
+
+    #[test]
+    fn single_precision_kernels_match_the_definition() {
+        // f32 widths 8, 16, 32, 64 (register-blocked, 8 / 4 / 2 / 1 pairs at a time), 128
+        // (GEMM); offsets whose pair count is not a multiple of the group size included.
+        for &(c_in, c_out) in &[(3, 8), (16, 16), (32, 32), (64, 32), (16, 64), (8, 128)] {
+            let p = random_pairs(500, 900, 27, 13, false);
+            let x = dense(500 * c_in, 1, |v| v);
+            let w = dense(27 * c_in * c_out, 2, |v| v);
+            let want = reference(&x, c_in, &w, c_out, &p);
+            let (x32, w32): (Vec<f32>, Vec<f32>) = (
+                x.iter().map(|&v| v as f32).collect(),
+                w.iter().map(|&v| v as f32).collect(),
+            );
+            let got = conv(&x32, c_in, &w32, c_out, &p).unwrap();
+            for (g, v) in got.iter().zip(&want) {
+                assert!((*g as f64 - v).abs() < 1e-3, "{c_in}x{c_out}: {g} vs {v}");
+            }
+        }
+    }
+
+    #[test]
+    fn repeated_rows_within_an_offset_all_count() {
+        // Not what a voxel map holds, but a valid map: a group of pairs sharing an output
+        // row must not lose an update.
+        let rows = vec![0, 0, 0, 1, 2, 2, 3, 3, 3, 3, 4];
+        let cols = vec![0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4];
+        let p = Pairs::new(rows, cols, vec![0, 11], 5, 6).unwrap();
+        for c_out in [8, 16, 32] {
+            let x = dense(6 * 4, 1, |v| v);
+            let w = dense(4 * c_out, 2, |v| v);
+            close(
+                &conv(&x, 4, &w, c_out, &p).unwrap(),
+                &reference(&x, 4, &w, c_out, &p),
+            );
+            let (x32, w32): (Vec<f32>, Vec<f32>) = (
+                x.iter().map(|&v| v as f32).collect(),
+                w.iter().map(|&v| v as f32).collect(),
+            );
+            let want = reference(&x, 4, &w, c_out, &p);
+            for (g, v) in conv(&x32, 4, &w32, c_out, &p).unwrap().iter().zip(&want) {
+                assert!((*g as f64 - v).abs() < 1e-4, "{g} vs {v}");
+            }
         }
     }
 
