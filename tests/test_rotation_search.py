@@ -36,8 +36,12 @@ def test_yaw_rotations_are_proper_and_evenly_spaced():
         yaw_rotations(4, axis=3)
 
 
-def test_a_clear_coarse_winner_spares_the_far_candidates():
+def test_a_clear_coarse_winner_spares_the_far_candidates(monkeypatch):
+    import lahnet_rs.rotation_search as rs
+
     clear = [5, 40, 100, 45, 10, 9, 49, 3, 0, 2, 1, 4]
+    assert _to_score(clear) == [2]  # the default: the winner alone
+    monkeypatch.setattr(rs, "DECIDED_NEIGHBOURS", 1)
     assert _to_score(clear) == [1, 2, 3]
     assert _to_score([90] + [0] * 10 + [80]) == [0, 1, 11]  # neighbours wrap around
     assert _to_score([5, 40, 100, 45, 10, 9, 51, 3, 0, 2, 1, 4]) == list(range(12))  # 51 > 50
@@ -100,6 +104,27 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
 
     d, _ = cKDTree(src).query(r.src_points)
     assert d.max() < 1e-5
+
+
+def test_register_answers_with_the_searchs_own_sc2_estimate(real_pair):
+    """With register's defaults (sc2 on every nearest feature of 5000 voxels, what the
+    search scores with) the kept candidate's estimate is the answer, without matching
+    again; its correspondences index the returned points in the source's own frame.
+    Anything else register is asked for is estimated anew."""
+    p = real_pair
+    turn = np.eye(4)
+    turn[:3, :3] = yaw_rotations(12)[5]
+    src = (p.source @ turn[:3, :3].T).astype(np.float32)
+    truth = p.transform @ np.linalg.inv(turn)
+    reg = lr.register(src, p.target)
+    assert set(reg.timings) == {"features", "total"}
+    assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
+    c = reg.correspondences
+    moved = reg.source_points[c[:, 0]] @ reg.transform[:3, :3].T + reg.transform[:3, 3]
+    near = np.linalg.norm(moved - reg.target_points[c[:, 1]], axis=1) < 0.1
+    assert reg.num_inliers > 100 and np.mean(near == reg.ransac.inliers) > 0.99
+    again = lr.register(src, p.target, ransac={"distance": 0.1})
+    assert "matching" in again.timings and rre(again.transform, reg.transform) < 2
 
 
 def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monkeypatch):

@@ -8,7 +8,7 @@ mutual nearest features (Rust) -> RANSAC (Rust) -> optional point-to-point ICP (
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,13 @@ from .correspond import as_transform, mutual_matches
 from .io import read_points
 from .ransac import RansacResult, ransac
 from .ransac import estimator as get_estimator
-from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, DEFAULT_SCORER, search
+from .rotation_search import (
+    DEFAULT_REORIENT,
+    DEFAULT_ROTATION_SEARCH,
+    DEFAULT_SCORER,
+    SearchResult,
+    search,
+)
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -179,6 +185,23 @@ def estimate(
         )
     res = fn(s, t, correspondences, distance=distance, **estimator_options)
     timings[estimator] = time.perf_counter() - t0
+    return _registration(
+        s, t, correspondences, res, timings, distance, refine, icp_source, icp_target
+    )
+
+
+def _registration(
+    s: npt.NDArray[np.float32],
+    t: npt.NDArray[np.float32],
+    correspondences: Any,
+    res: RansacResult,
+    timings: dict[str, float],
+    distance: float,
+    refine: bool | dict[str, Any],
+    icp_source: Any,
+    icp_target: Any,
+) -> Registration:
+    """The :class:`Registration` of an estimate, after ICP when ``refine`` asks for it."""
     refined = None
     transform = res.transform
     if refine:
@@ -297,6 +320,11 @@ def register(
     steps = len(r.scores)
     yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
     t_feat = time.perf_counter() - t0
+    reused = _search_estimate(r, estimator, mutual, n, ransac)
+    if reused is not None:  # the search already ran register's estimator on these matches
+        reg = _registration(*reused, {}, 2 * size, refine, sv, tv)
+        timings = {"features": t_feat, **reg.timings, "total": time.perf_counter() - t_all}
+        return replace(reg, timings=timings, search_yaw=yaw, search_scores=scores)
     rng = np.random.default_rng(seed)
     si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))
     ti = np.sort(rng.choice(len(tv), min(n, len(tv)), replace=False))
@@ -311,16 +339,23 @@ def register(
         **reg.timings,
         "total": time.perf_counter() - t_all,
     }
-    return Registration(
-        reg.transform,
-        reg.correspondences,
-        reg.source_points,
-        reg.target_points,
-        reg.inlier_ratio,
-        reg.ransac,
-        reg.icp,
-        timings,
-        "mutual" if mutual else "all",
-        yaw,
-        scores,
-    )
+    matching = "mutual" if mutual else "all"
+    return replace(reg, timings=timings, matching=matching, search_yaw=yaw, search_scores=scores)
+
+
+def _search_estimate(
+    r: SearchResult, estimator: str, mutual: bool, num_points: int, options: Any
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, RansacResult] | None:
+    """The kept candidate's sc2 estimate from the search, as source points (in the source's
+    frame), target points, correspondences and a result whose transform maps the source
+    itself: register's own estimate would repeat it on another sample of the same size.
+    None unless register asked for exactly that (sc2 on every nearest feature, the
+    search's sample size and distance)."""
+    e = r.scored
+    same = estimator == "sc2" and not mutual and not options and num_points == r.num_points
+    if e is None or e.result is None or r.scorer != "sc2" or not same:
+        return None
+    turn = np.eye(4)
+    turn[:3, :3] = r.rotation
+    res = replace(e.result, transform=e.result.transform @ turn)
+    return r.src_points[e.source_index], r.tgt_points[e.target_index], e.correspondences, res

@@ -49,12 +49,17 @@ DEFAULT_REORIENT = 1
 #: Candidates are first scored on this many sampled voxels per cloud (matching costs the
 #: product of the two counts). When the best has at least ``CONFIDENT_INLIERS`` and at least
 #: ``CONFIDENT_RATIO`` times the score of every candidate more than one step away, only it
-#: and its two neighbours are scored again on ``num_points``; otherwise all are. On the
-#: dev-val pairs this kept the full search's choice on every pair and decided 77 of 104
-#: 3DMatch and 16 of 81 3DLoMatch pairs early (docs/evaluation.md).
+#: (and ``DECIDED_NEIGHBOURS`` neighbours on each side) is scored again on ``num_points``;
+#: otherwise all are. On the dev-val pairs this kept the full search's choice on every pair
+#: and decided 77 of 104 3DMatch and 16 of 81 3DLoMatch pairs early (docs/evaluation.md).
 COARSE_POINTS = 2000
 CONFIDENT_INLIERS = 20
 CONFIDENT_RATIO = 2.0
+#: Neighbours on each side of a clear coarse winner that are scored in full with it. None:
+#: the re-orientation turns the winner by its full 3D estimate, which takes out the yaw
+#: residual a neighbour would (with 1, as before 2026-12-18: the same dev-val RR at 5000
+#: points, two sc2 scores more per decided pair; docs/evaluation.md).
+DECIDED_NEIGHBOURS = 0
 #: What the full scores and re-orientations count: sc2's inliers among every nearest
 #: feature (a steadier count at low overlap than RANSAC's among mutual matches;
 #: docs/evaluation.md, "Scoring") or ``"ransac"``.
@@ -71,6 +76,25 @@ def check_options(level: Any, scorer: Any, scorer_name: str = "scorer") -> None:
         raise ValueError(f"{scorer_name} must be one of {', '.join(SCORERS)}, got {scorer!r}")
 
 
+@dataclass(frozen=True, eq=False)  # compared by identity: fields hold arrays
+class Scored:
+    """A candidate's score and what it came from: the sampled voxels of the candidate
+    (``source_index``) and of the target (``target_index``), their matches
+    (``correspondences``, indices into the two samples) and the estimator's result
+    (``result``, None without matches), whose transform maps the candidate's turned copy
+    onto the target."""
+
+    count: int
+    source_index: np.ndarray
+    target_index: np.ndarray
+    correspondences: np.ndarray
+    result: Any = None
+
+    @property
+    def transform(self) -> np.ndarray:
+        return np.eye(4) if self.result is None else self.result.transform
+
+
 @dataclass
 class SearchResult:
     """The chosen candidate: source voxels (in the source's own frame) and features, the
@@ -79,7 +103,9 @@ class SearchResult:
     kept source features were computed under (``rotation``; the yaw candidate's or a
     re-orientation's) with the re-orientation scores: one list per re-oriented candidate,
     the winner's first, then a far rival's when the coarse stage was undecided; ``ups``:
-    the source's and the target's :class:`~lahnet_rs.up.Up` when the clouds were levelled."""
+    the source's and the target's :class:`~lahnet_rs.up.Up` when the clouds were levelled;
+    ``scored``: the kept copy's :class:`Scored` (its estimate maps ``rotation`` applied to
+    the source onto the target), by ``scorer`` on ``num_points`` sampled voxels."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -91,6 +117,9 @@ class SearchResult:
     rotation: np.ndarray | None = None
     reorient_scores: list[list[int]] | None = None
     ups: tuple[Up, Up] | None = None
+    scored: Scored | None = None
+    scorer: str = DEFAULT_SCORER
+    num_points: int = 5000
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -125,11 +154,11 @@ def _score(
     distance: float,
     seed: list[int],
     scorer: str = "ransac",
-) -> tuple[int, np.ndarray]:
+) -> Scored:
     """Inliers of ``num_points`` sampled source voxels matched with the target sample
-    ``ti``, and the estimate (identity when there are none): ``"ransac"`` on the mutual
-    matches, ``"sc2"`` on every nearest feature. Each score draws from its own ``seed``,
-    so it does not depend on which others are scored."""
+    ``ti``, and the estimate: ``"ransac"`` on the mutual matches, ``"sc2"`` on every
+    nearest feature. Each score draws from its own ``seed``, so it does not depend on which
+    others are scored."""
     from .correspond import mutual_matches
     from .ransac import ransac, sc2
 
@@ -137,15 +166,13 @@ def _score(
     si = rng.choice(len(pts), min(num_points, len(pts)), replace=False)
     c = mutual_matches(feats[si], tf[ti], mutual=scorer == "ransac")
     if len(c) < 3:
-        return 0, np.eye(4)
-    c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
+        return Scored(0, si, ti, c)
     if scorer == "sc2":
-        est = sc2(pts, tp, c, distance=distance)
-        return int(est.inliers.sum()), est.transform
-    r = ransac(
-        pts, tp, c, distance=distance, max_iterations=10_000, seed=int(rng.integers(1 << 31))
-    )
-    return int(r.inliers.sum()), r.transform
+        est = sc2(pts[si], tp[ti], c, distance=distance)
+    else:
+        seed = int(rng.integers(1 << 31))
+        est = ransac(pts[si], tp[ti], c, distance=distance, max_iterations=10_000, seed=seed)
+    return Scored(int(est.inliers.sum()), si, ti, c, est)
 
 
 def _far(n: int, k: int) -> list[int]:
@@ -154,12 +181,12 @@ def _far(n: int, k: int) -> list[int]:
 
 
 def _to_score(coarse: list[int]) -> list[int]:
-    """Candidates to score in full: the coarse winner and its neighbours when it is clear
-    (see ``CONFIDENT_RATIO``), else every one."""
+    """Candidates to score in full: the coarse winner (with ``DECIDED_NEIGHBOURS``
+    neighbours) when it is clear (see ``CONFIDENT_RATIO``), else every one."""
     n, k = len(coarse), int(np.argmax(coarse))
     far = [coarse[j] for j in _far(n, k)]
     if far and coarse[k] >= CONFIDENT_INLIERS and coarse[k] >= CONFIDENT_RATIO * max(far):
-        return sorted({(k - 1) % n, k, (k + 1) % n})
+        return sorted({(k + d) % n for d in range(-DECIDED_NEIGHBOURS, DECIDED_NEIGHBOURS + 1)})
     return list(range(n))
 
 
@@ -172,16 +199,15 @@ def _rival(scores: list[int], best: int) -> int | None:
 @dataclass(eq=False)  # compared by identity: fields hold arrays
 class _Track:
     """A candidate being re-oriented: the yaw candidate it started from, its rotation,
-    score, voxels, features, the target features it was scored against, its estimate, the
-    re-orientation scores so far."""
+    score (with its estimate), voxels, features, the target features it was scored
+    against, the re-orientation scores so far."""
 
     start: int
     rot: np.ndarray
-    score: int
+    scored: Scored
     sp: np.ndarray
     sf: np.ndarray
     tf: np.ndarray
-    est: np.ndarray
     history: list[int] = field(default_factory=list)
     live: bool = True
 
@@ -253,43 +279,52 @@ def search(
     ti = np.random.default_rng([seed, 7]).choice(len(tp), min(num_points, len(tp)), replace=False)
     m = min(COARSE_POINTS, num_points)
     coarse = [
-        _score(pts[k], feats[k], tp, tf, ti[:m], m, d, [seed, 8, k])[0] for k in range(len(rots))
+        _score(pts[k], feats[k], tp, tf, ti[:m], m, d, [seed, 8, k]).count for k in range(len(rots))
     ]
-    scores, ests = [0] * len(rots), {}
     full = _to_score(coarse)
-    for k in full:
-        scores[k], ests[k] = _score(
-            pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k], scorer
-        )
+    scored = {
+        k: _score(pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k], scorer) for k in full
+    }
+    scores = [scored[k].count if k in scored else 0 for k in range(len(rots))]
     best = int(np.argmax(scores))  # ties: the lowest index
     starts = [best]
     rival = _rival(scores, best)
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
-    tracks = [
-        _Track(k, rots[k], scores[k], pts[k], feats[k], tf, ests.get(k, np.eye(4))) for k in starts
-    ]
+    tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tf) for k in starts]
     for r in range(rounds):
-        live = [t for t in tracks if t.live and t.score >= 3]  # < 3: no estimate to turn by
+        live = [t for t in tracks if t.live and t.scored.count >= 3]  # < 3: nothing to turn by
         if not live:
             break
-        turns = [t.est[:3, :3] @ t.rot for t in live]  # source -> target rotations
+        turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
         copies = [(src @ u.T).astype(np.float32) for u in turns]
         if model.it is not None:  # the target's features depend on its partner
             copies.append(tgt)
         p2, f2 = _features(model, copies, voxel_size, partner=len(copies) - 1)
         for i, (t, u) in enumerate(zip(live, turns, strict=True)):
             tf2 = f2[-1] if model.it is not None else t.tf
-            s2, e2 = _score(
-                p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer
-            )
-            t.history.append(s2)
-            if s2 > t.score:
-                t.rot, t.score, t.sp, t.sf, t.tf, t.est = u, s2, p2[i], f2[i], tf2, e2
+            s2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer)
+            t.history.append(s2.count)
+            if s2.count > t.scored.count:
+                t.rot, t.scored, t.sp, t.sf, t.tf = u, s2, p2[i], f2[i], tf2
             else:
                 t.live = False
-    kept = max(tracks, key=lambda t: t.score)  # ties: the winner's track
+    kept = max(tracks, key=lambda t: t.scored.count)  # ties: the winner's track
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
     sp = (kept.sp @ kept.rot).astype(np.float32)
     hist = [t.history for t in tracks]
-    return SearchResult(sp, kept.sf, tp, kept.tf, kept.start, scores, coarse, kept.rot, hist, ups)
+    return SearchResult(
+        sp,
+        kept.sf,
+        tp,
+        kept.tf,
+        kept.start,
+        scores,
+        coarse,
+        kept.rot,
+        hist,
+        ups,
+        kept.scored,
+        scorer,
+        num_points,
+    )
