@@ -145,17 +145,20 @@ def register_command(args: argparse.Namespace) -> int:
     import json
 
     from .io import read_points, write_points
-    from .pipeline import register
+    from .pipeline import register, resolve_model
 
     if args.plot:
         from .plots import _pyplot
 
         _pyplot()  # a missing matplotlib fails here, before the registration runs
     source = read_points(args.source)  # read once: register and --save-transformed use it
+    t0 = time.perf_counter()
+    net = resolve_model(args.weights, args.device)  # imports torch: timed apart
+    load_s = time.perf_counter() - t0
     reg = register(
         source,
         args.target,
-        model=args.weights,
+        model=net,
         voxel_size=args.voxel_size,
         num_points=args.num_points,
         refine=args.icp,
@@ -205,7 +208,10 @@ def register_command(args: argparse.Namespace) -> int:
             f"{about} ({max(reg.search_scores)} inliers; "
             f"{len(reg.search_scores)} candidates)"
         )
-    print("timings: " + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items()))
+    print(
+        f"timings: model and torch loaded in {1e3 * load_s:.0f} ms; registration "
+        + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
+    )
     return 0
 
 
