@@ -38,7 +38,7 @@ def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> 
     import torch
 
     import lahnet_rs as lr
-    from lahnet_rs.model.fold import inference_model
+    from lahnet_rs.model.fold import inference_model, inference_threads
 
     real = shared / "data" / "real" / "3dmatch_7-scenes-redkitchen"
     clouds = [lr.read_points(real / f"cloud_bin_{i}.ply") for i in (0, 1)]
@@ -71,7 +71,7 @@ def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> 
 
     with torch.no_grad():
         fwd = best(model)
-    with torch.inference_mode():
+    with torch.inference_mode(), inference_threads(model):
         inf = best(inference_model(model))
     model.train()
     fb = math.inf

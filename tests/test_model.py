@@ -330,3 +330,34 @@ def test_folded_batch_norm_gives_the_same_features(pair) -> None:
     assert inference_model(m) is not cached
     assert any(isinstance(x, torch.nn.BatchNorm1d) for x in m.backbone.modules())
     assert "_folded" not in m.state_dict() and all("_folded" not in k for k in m.state_dict())
+
+
+def test_convolution_only_inference_runs_torch_on_one_thread(pair, monkeypatch) -> None:
+    """On the CPU's Rust kernels a convolution-only model infers with one torch thread (the
+    thread count restored after, also on an error) and the same features as with torch's
+    own count; models with transformers keep torch's setting."""
+    import lahnet_rs.model.sparse as sparse
+    from lahnet_rs.model.fold import inference_threads
+
+    monkeypatch.setattr(sparse, "BACKEND", "auto")
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        fcgf = model(group_transformer=False, interaction_transformer=False).eval()
+        seen = []
+        with inference_threads(fcgf):
+            seen.append(torch.get_num_threads())
+        with inference_threads(model().eval()):  # GT + IT
+            seen.append(torch.get_num_threads())
+        with pytest.raises(RuntimeError), inference_threads(fcgf):
+            raise RuntimeError("inside")
+        assert seen == [1, 2] and torch.get_num_threads() == 2
+        a, b = pair
+        got = lr.extract_features(fcgf, a, b, voxel_size=0.08)
+        monkeypatch.setattr(sparse, "BACKEND", "torch")  # now left on two threads
+        assert torch.get_num_threads() == 2
+        want = lr.extract_features(fcgf, a, b, voxel_size=0.08)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, atol=1e-5)
+    finally:
+        torch.set_num_threads(previous)

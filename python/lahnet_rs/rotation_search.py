@@ -128,7 +128,7 @@ def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: 
     import torch
 
     from .geometry import voxelize
-    from .model.fold import inference_model
+    from .model.fold import inference_model, inference_threads
     from .model.plan import collate_plans
 
     pts, plans = [], []
@@ -137,7 +137,7 @@ def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: 
         pts.append(p[index])
         plans.append(model.plan(coords))
     net = inference_model(model)
-    with torch.inference_mode():
+    with torch.inference_mode(), inference_threads(net):
         batch = collate_plans(plans, net.device)
         pairs = [(i, partner) for i in range(len(clouds)) if i != partner] if net.it else ()
         feats = batch.split(net.forward_batch(batch, pairs))

@@ -8,7 +8,9 @@ copy runs one op fewer per convolution and gives the same features (to float rou
 
 from __future__ import annotations
 
+import contextlib
 import copy
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 import torch
@@ -71,3 +73,24 @@ def inference_model(model: LAHNet) -> LAHNet:
         cached = (key, fold_batch_norm(model))
         model.__dict__["_folded"] = cached  # not a submodule: kept out of state_dict
     return cached[1]
+
+
+@contextlib.contextmanager
+def inference_threads(model: LAHNet) -> Iterator[None]:
+    """Inference of a convolution-only model on the CPU's Rust kernels runs torch on one
+    thread: its remaining ops (adds, ReLUs) are small, and its OpenMP workers spin after
+    each op on the cores the rayon workers need (the shipped model at 2.5 cm: 0.154-0.170 s
+    with two torch threads, 0.106-0.137 s with one; docs/performance.md). Transformers keep
+    torch's setting: their attention is torch's own arithmetic."""
+    from .sparse import BACKEND
+
+    conv_only = not model.gt and model.it is None
+    n = torch.get_num_threads()
+    if model.device.type != "cpu" or BACKEND == "torch" or not conv_only or n == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)

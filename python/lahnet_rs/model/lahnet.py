@@ -376,7 +376,8 @@ def extract_features(
         coords, index = voxelize(p, voxel_size)
         pts.append(p[index])
         plans.append(model.plan(coords))
-    from .fold import inference_model
+    from .fold import inference_model, inference_threads
 
-    fp, fq = inference_model(model)(plans[0], plans[1])
+    with inference_threads(model):
+        fp, fq = inference_model(model)(plans[0], plans[1])
     return pts[0], fp.float().cpu().numpy(), pts[1], fq.float().cpu().numpy()
