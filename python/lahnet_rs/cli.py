@@ -37,7 +37,7 @@ def demo(args: argparse.Namespace) -> int:
     from .data.synthetic import synth_indoor
     from .data.threedmatch import ThreeDMatchBenchmark
     from .metrics import rre, rte
-    from .pipeline import register
+    from .pipeline import register, resolve_model
 
     if args.windows:
         return windows_demo(args)
@@ -52,9 +52,10 @@ def demo(args: argparse.Namespace) -> int:
         f"generated a synthetic indoor pair (seed {args.seed}): {len(src)} and {len(tgt)} "
         f"points, overlap {pair.overlap:.2f}, in {time.perf_counter() - t:.1f} s"
     )
-    reg = register(
-        src, tgt, model=args.weights, voxel_size=args.voxel_size, seed=args.seed, refine=True
-    )
+    t = time.perf_counter()
+    net = resolve_model(args.weights)  # imports torch: timed apart from the registration
+    load_s = time.perf_counter() - t
+    reg = register(src, tgt, model=net, voxel_size=args.voxel_size, seed=args.seed, refine=True)
     rot, trans = rre(reg.transform, gt), rte(reg.transform, gt)
     _print_matrix("estimated transform (source -> target):", reg.transform, 10, 4)
     print(
@@ -65,6 +66,7 @@ def demo(args: argparse.Namespace) -> int:
     print(
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}; "
         + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
+        + f" (model and torch loaded before, in {1e3 * load_s:.0f} ms)"
     )
     print(
         "the library's own verdict (without the ground truth): "
