@@ -797,6 +797,23 @@ mod tests {
     }
 
     #[test]
+    fn single_precision_weight_grad_matches_the_definition() {
+        // f32: (4, 16) the rank-1 loop, (64, 32) and (3, 16) the gathered GEMM
+        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16)] {
+            let p = random_pairs(300, 700, 27, 21, false);
+            let x = dense(300 * c_in, 1, |v| v);
+            let g = dense(700 * c_out, 2, |v| v);
+            let x32: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+            let g32: Vec<f32> = g.iter().map(|&v| v as f32).collect();
+            let got = weight_grad(&x32, c_in, &g32, c_out, &p).unwrap();
+            let want = weight_grad(&x, c_in, &g, c_out, &p).unwrap();
+            for (a, b) in got.iter().zip(&want) {
+                assert!((*a as f64 - b).abs() < 1e-3, "{c_in}x{c_out}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
     fn same_result_on_any_thread_count() {
         let p = random_pairs(2000, 3000, 27, 5, false);
         let run = |threads: usize, c: usize| {
