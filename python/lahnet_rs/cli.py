@@ -37,7 +37,7 @@ def demo(args: argparse.Namespace) -> int:
     from .data.synthetic import synth_indoor
     from .data.threedmatch import ThreeDMatchBenchmark
     from .metrics import rre, rte
-    from .pipeline import register, resolve_model
+    from .pipeline import register
 
     if args.windows:
         return windows_demo(args)
@@ -52,9 +52,7 @@ def demo(args: argparse.Namespace) -> int:
         f"generated a synthetic indoor pair (seed {args.seed}): {len(src)} and {len(tgt)} "
         f"points, overlap {pair.overlap:.2f}, in {time.perf_counter() - t:.1f} s"
     )
-    t = time.perf_counter()
-    net = resolve_model(args.weights)  # imports torch: timed apart from the registration
-    load_s = time.perf_counter() - t
+    net, load_s = _load_model(args.weights, None)
     reg = register(src, tgt, model=net, voxel_size=args.voxel_size, seed=args.seed, refine=True)
     rot, trans = rre(reg.transform, gt), rte(reg.transform, gt)
     _print_matrix("estimated transform (source -> target):", reg.transform, 10, 4)
@@ -147,16 +145,14 @@ def register_command(args: argparse.Namespace) -> int:
     import json
 
     from .io import read_points, write_points
-    from .pipeline import register, resolve_model
+    from .pipeline import register
 
     if args.plot:
         from .plots import _pyplot
 
         _pyplot()  # a missing matplotlib fails here, before the registration runs
     source = read_points(args.source)  # read once: register and --save-transformed use it
-    t0 = time.perf_counter()
-    net = resolve_model(args.weights, args.device)  # imports torch: timed apart
-    load_s = time.perf_counter() - t0
+    net, load_s = _load_model(args.weights, args.device)
     reg = register(
         source,
         args.target,
@@ -311,6 +307,16 @@ def train_command(args: argparse.Namespace) -> int:
     path = train(config_from_args(args), resume=args.resume, overwrite=args.overwrite)
     print(f"exported {path}")
     return 0
+
+
+def _load_model(weights: Any, device: Any) -> tuple[Any, float]:
+    """The model and the seconds it took to load: the first load imports torch, which
+    the registration's own timings should not count."""
+    from .pipeline import resolve_model
+
+    t = time.perf_counter()
+    net = resolve_model(weights, device)
+    return net, time.perf_counter() - t
 
 
 def _search_options(args: argparse.Namespace) -> dict[str, Any]:

@@ -19,7 +19,7 @@ from . import _native
 from ._validate import as_points, integer, number, positive_float
 from .correspond import as_transform, mutual_matches
 from .io import read_points
-from .ransac import RansacResult, ransac
+from .ransac import RansacResult, Sc2Result, ransac
 from .ransac import estimator as get_estimator
 from .rotation_search import (
     DEFAULT_REORIENT,
@@ -349,11 +349,14 @@ def _search_estimate(
     """The kept candidate's sc2 estimate from the search, as source points (in the source's
     frame), target points, correspondences and a result whose transform maps the source
     itself: register's own estimate would repeat it on another sample of the same size.
-    None unless register asked for exactly that (sc2 on every nearest feature, the
-    search's sample size and distance)."""
+    None unless register asked for exactly that (sc2 on every nearest feature, no
+    estimator options, samples of the size the search scored on)."""
     e = r.scored
-    same = estimator == "sc2" and not mutual and not options and num_points == r.num_points
-    if e is None or e.result is None or r.scorer != "sc2" or not same:
+    if e is None or not isinstance(e.result, Sc2Result):
+        return None
+    sizes = (min(num_points, len(r.src_points)), min(num_points, len(r.tgt_points)))
+    same_sample = sizes == (len(e.source_index), len(e.target_index))
+    if estimator != "sc2" or mutual or options or not same_sample:
         return None
     turn = np.eye(4)
     turn[:3, :3] = r.rotation

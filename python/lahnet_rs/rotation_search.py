@@ -20,6 +20,7 @@ import numpy as np
 from ._validate import integer
 
 if TYPE_CHECKING:
+    from .ransac import RansacResult
     from .up import Up
 
 #: Candidates of ``register`` and ``lahnet evaluate`` (indoors): 30° yaw steps, so some
@@ -88,7 +89,7 @@ class Scored:
     source_index: np.ndarray
     target_index: np.ndarray
     correspondences: np.ndarray
-    result: Any = None
+    result: RansacResult | None = None
 
     @property
     def transform(self) -> np.ndarray:
@@ -105,7 +106,7 @@ class SearchResult:
     the winner's first, then a far rival's when the coarse stage was undecided; ``ups``:
     the source's and the target's :class:`~lahnet_rs.up.Up` when the clouds were levelled;
     ``scored``: the kept copy's :class:`Scored` (its estimate maps ``rotation`` applied to
-    the source onto the target), by ``scorer`` on ``num_points`` sampled voxels."""
+    the source onto the target)."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -118,8 +119,6 @@ class SearchResult:
     reorient_scores: list[list[int]] | None = None
     ups: tuple[Up, Up] | None = None
     scored: Scored | None = None
-    scorer: str = DEFAULT_SCORER
-    num_points: int = 5000
 
 
 def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
@@ -325,6 +324,4 @@ def search(
         hist,
         ups,
         kept.scored,
-        scorer,
-        num_points,
     )

@@ -675,6 +675,18 @@ mod tests {
         out
     }
 
+    fn f32s(v: &[f64]) -> Vec<f32> {
+        v.iter().map(|&x| x as f32).collect()
+    }
+
+    /// Single-precision results against a double-precision reference.
+    fn close32(a: &[f32], b: &[f64], tol: f64) {
+        assert_eq!(a.len(), b.len());
+        for (u, v) in a.iter().zip(b) {
+            assert!((*u as f64 - v).abs() < tol, "{u} vs {v}");
+        }
+    }
+
     fn close(a: &[f64], b: &[f64]) {
         assert_eq!(a.len(), b.len());
         for (u, v) in a.iter().zip(b) {
@@ -722,14 +734,11 @@ mod tests {
             let x = dense(500 * c_in, 1, |v| v);
             let w = dense(27 * c_in * c_out, 2, |v| v);
             let want = reference(&x, c_in, &w, c_out, &p);
-            let (x32, w32): (Vec<f32>, Vec<f32>) = (
-                x.iter().map(|&v| v as f32).collect(),
-                w.iter().map(|&v| v as f32).collect(),
+            close32(
+                &conv(&f32s(&x), c_in, &f32s(&w), c_out, &p).unwrap(),
+                &want,
+                1e-3,
             );
-            let got = conv(&x32, c_in, &w32, c_out, &p).unwrap();
-            for (g, v) in got.iter().zip(&want) {
-                assert!((*g as f64 - v).abs() < 1e-3, "{c_in}x{c_out}: {g} vs {v}");
-            }
         }
     }
 
@@ -743,18 +752,13 @@ mod tests {
         for c_out in [8, 16, 32] {
             let x = dense(6 * 4, 1, |v| v);
             let w = dense(4 * c_out, 2, |v| v);
-            close(
-                &conv(&x, 4, &w, c_out, &p).unwrap(),
-                &reference(&x, 4, &w, c_out, &p),
-            );
-            let (x32, w32): (Vec<f32>, Vec<f32>) = (
-                x.iter().map(|&v| v as f32).collect(),
-                w.iter().map(|&v| v as f32).collect(),
-            );
             let want = reference(&x, 4, &w, c_out, &p);
-            for (g, v) in conv(&x32, 4, &w32, c_out, &p).unwrap().iter().zip(&want) {
-                assert!((*g as f64 - v).abs() < 1e-4, "{g} vs {v}");
-            }
+            close(&conv(&x, 4, &w, c_out, &p).unwrap(), &want);
+            close32(
+                &conv(&f32s(&x), 4, &f32s(&w), c_out, &p).unwrap(),
+                &want,
+                1e-4,
+            );
         }
     }
 
@@ -803,13 +807,8 @@ mod tests {
             let p = random_pairs(300, 700, 27, 21, false);
             let x = dense(300 * c_in, 1, |v| v);
             let g = dense(700 * c_out, 2, |v| v);
-            let x32: Vec<f32> = x.iter().map(|&v| v as f32).collect();
-            let g32: Vec<f32> = g.iter().map(|&v| v as f32).collect();
-            let got = weight_grad(&x32, c_in, &g32, c_out, &p).unwrap();
-            let want = weight_grad(&x, c_in, &g, c_out, &p).unwrap();
-            for (a, b) in got.iter().zip(&want) {
-                assert!((*a as f64 - b).abs() < 1e-3, "{c_in}x{c_out}: {a} vs {b}");
-            }
+            let got = weight_grad(&f32s(&x), c_in, &f32s(&g), c_out, &p).unwrap();
+            close32(&got, &weight_grad(&x, c_in, &g, c_out, &p).unwrap(), 1e-3);
         }
     }
 
