@@ -101,3 +101,67 @@ def test_partner_rules_switch_and_default_is_the_paper():
 
     with pytest.raises(ValueError, match="it_partner"):
         LAHNet(it_partner="nearest")
+
+
+def _manual_attention(a, q, kv, mask, scaled_cosine: bool):
+    import math
+
+    import torch.nn.functional as F
+
+    w, m, _ = q.shape
+    h, d = a.heads, a.head_dim
+    qh = a.q(q).view(w, m, h, d).transpose(1, 2)
+    k, v = a.kv(kv).view(w, kv.shape[1], 2, h, d).permute(2, 0, 3, 1, 4)
+    if scaled_cosine:
+        s = a.log_scale.exp().clamp(max=100.0)
+        logits = s * (F.normalize(qh, dim=-1) @ F.normalize(k, dim=-1).transpose(-1, -2))
+    else:
+        logits = qh @ k.transpose(-1, -2) / math.sqrt(d)
+    logits = logits.masked_fill(~mask[:, None, None, :], float("-inf"))
+    return a.out((logits.softmax(-1) @ v).transpose(1, 2).reshape(w, m, h * d)), logits
+
+
+def test_attention_logits_dot_is_the_paper_and_cosine_is_scaled_cosine():
+    from lahnet_rs.model.attention import Attention
+
+    torch.manual_seed(0)
+    q, kv = torch.randn(3, 5, 16), torch.randn(3, 7, 16)
+    mask = torch.ones(3, 7, dtype=torch.bool)
+    mask[:, 5:] = False
+    assert LAHNet().config.attention == "dot"
+    dot = Attention(16, 2, 8)
+    assert not hasattr(dot, "log_scale")
+    torch.testing.assert_close(dot(q, kv, mask), _manual_attention(dot, q, kv, mask, False)[0])
+    cos = Attention(16, 2, 8, "cosine")
+    assert cos.log_scale.shape == (2, 1, 1)
+    ref, logits = _manual_attention(cos, q, kv, mask, True)
+    torch.testing.assert_close(cos(q, kv, mask), ref)
+    top = logits.detach()[logits.isfinite()].abs().max()
+    assert float(top) <= 10.0 + 1e-5  # the scale starts at 10
+    with torch.no_grad():
+        cos.log_scale.fill_(9.0)  # e^9 is capped at 100
+    ref, logits = _manual_attention(cos, q, kv, mask, True)
+    torch.testing.assert_close(cos(q, kv, mask), ref)
+    assert float(logits.detach()[logits.isfinite()].abs().max()) <= 100.0 + 1e-3
+    import pytest
+
+    with pytest.raises(ValueError, match="attention"):
+        LAHNet(attention="additive")
+
+
+def test_cosine_attention_starts_sharper_than_dot():
+    """At initialisation the dot-product logits are small and attention is near uniform;
+    the scaled cosine starts lower in entropy (the reason for the switch)."""
+    torch.manual_seed(0)
+    a, b = pair()
+    ent = {}
+    for logits in ("dot", "cosine"):
+        torch.manual_seed(1)
+        m = LAHNet(gt_windows=(32, 16), it_window=8, it_partner="cosine", attention=logits).eval()
+        probe = Probe(m)
+        with probe, torch.no_grad():
+            fp, fq = m(m.plan(a), m.plan(b))
+        assert torch.isfinite(fp).all() and torch.isfinite(fq).all()
+        s = probe.summary()
+        ent[logits] = [s["gt0_entropy"], s["gt1_entropy"], s["it_entropy"]]
+    assert all(c < d for c, d in zip(ent["cosine"], ent["dot"], strict=True)), ent

@@ -39,13 +39,14 @@ def record_attention(
     qh: torch.Tensor,
     k: torch.Tensor,
     key_mask: torch.Tensor,
+    scale: float,
 ) -> None:
     """Appends the mean attention entropy / log(keys) of one attention call to ``record``
-    (``qh`` (W, h, M, d), ``k`` (W, h, L, d), ``key_mask`` (W, L))."""
+    (``qh`` (W, h, M, d), ``k`` (W, h, L, d), ``key_mask`` (W, L), logits ``scale qh kᵀ``)."""
     if record is None:
         return
     with torch.no_grad():
-        logits = (qh.float() @ k.float().transpose(-1, -2)) / math.sqrt(qh.shape[-1])
+        logits = (qh.float() @ k.float().transpose(-1, -2)) * scale
         logits = logits.masked_fill(~key_mask[:, None, None, :], float("-inf"))
         prob = logits.softmax(-1)
         ent = -(prob * prob.clamp(min=1e-30).log()).sum(-1)  # (W, h, M)
@@ -56,13 +57,25 @@ def record_attention(
             record.append(float(norm.mean()))
 
 
+#: Attention logits: ``dot`` = ``q kᵀ / sqrt(d)`` (the paper's); ``cosine`` = cosine of q
+#: and k times a learned per-head scale (Swin Transformer V2's scaled cosine attention):
+#: the logits start at a useful magnitude instead of near zero, so attention can leave
+#: uniform before the zero-initialised output projection has grown.
+ATTENTION_LOGITS = ("dot", "cosine")
+#: Start and cap of the cosine logits' scale (Swin V2: 10 and 100).
+COSINE_SCALE_INIT, COSINE_SCALE_MAX = 10.0, 100.0
+
+
 class Attention(nn.Module):
     """Multi-head attention with an inner width ``heads * head_dim`` that may differ from the
-    model width (the paper's IT: 4 heads x 128 on 256 channels)."""
+    model width (the paper's IT: 4 heads x 128 on 256 channels); ``logits`` one of
+    :data:`ATTENTION_LOGITS`."""
 
-    def __init__(self, channels: int, heads: int, head_dim: int) -> None:
+    def __init__(self, channels: int, heads: int, head_dim: int, logits: str = "dot") -> None:
         super().__init__()
-        self.heads, self.head_dim = heads, head_dim
+        if logits not in ATTENTION_LOGITS:
+            raise ValueError(f"attention logits must be one of {ATTENTION_LOGITS}, got {logits!r}")
+        self.heads, self.head_dim, self.logits = heads, head_dim, logits
         #: When a list (set by ``diagnostics.Probe``), every call appends its attention
         #: entropy / log(keys).
         self.record: list[float] | None = None
@@ -70,6 +83,9 @@ class Attention(nn.Module):
         self.q = nn.Linear(channels, inner)
         self.kv = nn.Linear(channels, 2 * inner)
         self.out = nn.Linear(inner, channels)
+        if logits == "cosine":
+            init = torch.full((heads, 1, 1), math.log(COSINE_SCALE_INIT))
+            self.log_scale = nn.Parameter(init)
 
     def forward(self, q: torch.Tensor, kv: torch.Tensor, key_mask: torch.Tensor) -> torch.Tensor:
         """q (W, M, C), kv (W, L, C), key_mask (W, L) bool (True = attend) -> (W, M, C)."""
@@ -77,8 +93,13 @@ class Attention(nn.Module):
         h, d = self.heads, self.head_dim
         qh = self.q(q).view(w, m, h, d).transpose(1, 2)
         k, v = self.kv(kv).view(w, kv.shape[1], 2, h, d).permute(2, 0, 3, 1, 4)
-        record_attention(self.record, qh, k, key_mask)
-        o = F.scaled_dot_product_attention(qh, k, v, attn_mask=key_mask[:, None, None, :])
+        scale = 1.0 / math.sqrt(d)
+        if self.logits == "cosine":
+            s = self.log_scale.clamp(max=math.log(COSINE_SCALE_MAX)).exp()
+            qh, k, scale = F.normalize(qh, dim=-1) * s, F.normalize(k, dim=-1), 1.0
+        record_attention(self.record, qh, k, key_mask, scale)
+        mask = key_mask[:, None, None, :]
+        o = F.scaled_dot_product_attention(qh, k, v, attn_mask=mask, scale=scale)
         return self.out(o.transpose(1, 2).reshape(w, m, h * d))
 
 
@@ -136,11 +157,12 @@ class GroupTransformer(nn.Module):
         cwn: int = 2,
         ffn_ratio: int = 2,
         positional_encoding: bool = True,
+        logits: str = "dot",
     ) -> None:
         super().__init__()
         self.level, self.window, self.cwn = level, window, cwn
         self.norm1 = nn.LayerNorm(channels)
-        self.attn = Attention(channels, heads, head_dim)
+        self.attn = Attention(channels, heads, head_dim, logits)
         self.norm2 = nn.LayerNorm(channels)
         self.ffn = FeedForward(channels, ffn_ratio)
         self.pe = (
@@ -221,13 +243,14 @@ class InteractionTransformer(nn.Module):
         window: int = 32,
         ffn_ratio: int = 2,
         partner: str = "argmax",
+        logits: str = "dot",
     ) -> None:
         super().__init__()
         if partner not in PARTNER_RULES:
             raise ValueError(f"partner must be one of {PARTNER_RULES}, got {partner!r}")
         self.level, self.window, self.partner = level, window, partner
         self.norm1 = nn.LayerNorm(channels)
-        self.attn = Attention(channels, heads, head_dim)
+        self.attn = Attention(channels, heads, head_dim, logits)
         self.norm2 = nn.LayerNorm(channels)
         self.ffn = FeedForward(channels, ffn_ratio)
 

@@ -15,7 +15,7 @@ from torch import nn
 
 from .._validate import as_device, integer, known_keys
 from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, SCHEMES, voxelize
-from .attention import PARTNER_RULES, GroupTransformer, InteractionTransformer
+from .attention import ATTENTION_LOGITS, PARTNER_RULES, GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
 from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
 
@@ -82,6 +82,9 @@ class LAHNetConfig:
     #: How IT windows find their partner (``attention.PARTNER_RULES``; "argmax" = the
     #: paper's eq. 5).
     it_partner: str = "argmax"
+    #: Attention logits of both transformers (``attention.ATTENTION_LOGITS``; "dot" = the
+    #: paper's scaled dot product).
+    attention: str = "dot"
     it_heads: int = 4
     it_head_dim: int = 128
     ffn_ratio: int = 2
@@ -124,6 +127,10 @@ class LAHNetConfig:
         if self.it_partner not in PARTNER_RULES:
             raise ValueError(
                 f"LAHNet config it_partner must be one of {PARTNER_RULES}, got {self.it_partner!r}"
+            )
+        if self.attention not in ATTENTION_LOGITS:
+            raise ValueError(
+                f"LAHNet config attention must be one of {ATTENTION_LOGITS}, got {self.attention!r}"
             )
         if self.scheme not in SCHEMES:
             raise ValueError(f"LAHNet config scheme must be one of {SCHEMES}, got {self.scheme!r}")
@@ -188,6 +195,7 @@ class LAHNet(nn.Module):
                         cwn=cfg.cwn,
                         ffn_ratio=cfg.ffn_ratio,
                         positional_encoding=cfg.positional_encoding,
+                        logits=cfg.attention,
                     )
                 )
         self.it = (
@@ -199,6 +207,7 @@ class LAHNet(nn.Module):
                 window=cfg.it_window,
                 ffn_ratio=cfg.ffn_ratio,
                 partner=cfg.it_partner,
+                logits=cfg.attention,
             )
             if cfg.interaction_transformer
             else None
