@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
@@ -203,3 +204,25 @@ def _homog(r: np.ndarray) -> np.ndarray:
     t = np.eye(4)
     t[:3, :3] = r
     return t
+
+
+def test_with_an_interaction_transformer_each_copy_meets_its_own_target(tiny_model):
+    """The target's features depend on its IT partner: every copy is matched with the
+    target as described beside that copy, as one pair would be."""
+    from lahnet_rs.rotation_search import _features
+
+    torch.manual_seed(0)
+    cfg = {**tiny_model, "group_transformer": True, "interaction_transformer": True}
+    model = lr.LAHNet(**cfg, zero_init_residual=False, it_partner="cosine").eval()
+    room = lr.data.synthetic_room(20_000, seed=5)
+    a, b = room[room[:, 0] < 3], room[room[:, 0] > 1]
+    copies = [(a @ r.T).astype(np.float32) for r in yaw_rotations(3)]
+    pts, feats, tp, tfs = _features(model, copies, b, 0.1)
+    assert len(tfs) == 3
+    for c, p, f, tf in zip(copies, pts, feats, tfs, strict=True):
+        wp, wf, wtp, wtf = lr.extract_features(model, c, b, voxel_size=0.1)
+        np.testing.assert_allclose(p, wp)
+        np.testing.assert_allclose(tp, wtp)
+        np.testing.assert_allclose(f, wf, atol=1e-5)
+        np.testing.assert_allclose(tf, wtf, atol=1e-5)
+    assert not np.allclose(tfs[0], tfs[1], atol=1e-4)  # partners differ per copy

@@ -121,9 +121,12 @@ class SearchResult:
     scored: Scored | None = None
 
 
-def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: int):
-    """Voxels and features of every cloud; with an Interaction Transformer each cloud is
-    paired with cloud ``partner`` (the target), else all run as one batch of clouds."""
+def _features(model: Any, sources: list[np.ndarray], target: np.ndarray, voxel_size: float):
+    """Voxels and features of every source copy and of the target, in one batch:
+    ``(pts, feats, tp, tfs)`` with ``tfs[i]`` the target's features to match copy ``i``
+    with. With an Interaction Transformer the target's features depend on its partner, so
+    the target is described once beside each copy (its plan built once); without one,
+    every copy shares one description of it."""
     import torch
 
     from .geometry import voxelize
@@ -131,16 +134,21 @@ def _features(model: Any, clouds: list[np.ndarray], voxel_size: float, partner: 
     from .model.plan import collate_plans
 
     pts, plans = [], []
-    for p in clouds:
+    for p in [*sources, target]:
         coords, index = voxelize(p, voxel_size)
         pts.append(p[index])
         plans.append(model.plan(coords))
     net = inference_model(model)
+    n = len(sources)
+    pairs: list[tuple[int, int]] = []
+    if net.it is not None:  # one target per copy: plans [s_0 .. s_n-1, t x n]
+        plans += [plans[-1]] * (n - 1)
+        pairs = [(i, n + i) for i in range(n)]
     with torch.inference_mode(), inference_threads(net):
         batch = collate_plans(plans, net.device)
-        pairs = [(i, partner) for i in range(len(clouds)) if i != partner] if net.it else ()
-        feats = batch.split(net.forward_batch(batch, pairs))
-    return pts, [f.float().cpu().numpy() for f in feats]
+        feats = [f.float().cpu().numpy() for f in batch.split(net.forward_batch(batch, pairs))]
+    tfs = feats[n:] if pairs else [feats[n]] * n
+    return pts[:n], feats[:n], pts[n], tfs
 
 
 def _score(
@@ -270,19 +278,20 @@ def search(
         ups = (estimate_up(src, voxel_size, axis), estimate_up(tgt, voxel_size, axis))
         ls, lt = (leveling(u.direction, axis) for u in ups)
         rots = np.einsum("ji,kjl,lm->kim", lt, rots, ls)  # L_t^T Y_k L_s
-    clouds = [(src @ r.T).astype(np.float32) for r in rots] + [tgt]
-    pts, feats = _features(model, clouds, voxel_size, partner=len(rots))
-    tp, tf = pts[-1], feats[-1]
+    copies = [(src @ r.T).astype(np.float32) for r in rots]
+    pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size)
     d = 2 * voxel_size if distance is None else float(distance)
     rounds = integer(reorient, "reorient", minimum=0, maximum=10)
     ti = np.random.default_rng([seed, 7]).choice(len(tp), min(num_points, len(tp)), replace=False)
     m = min(COARSE_POINTS, num_points)
     coarse = [
-        _score(pts[k], feats[k], tp, tf, ti[:m], m, d, [seed, 8, k]).count for k in range(len(rots))
+        _score(pts[k], feats[k], tp, tfs[k], ti[:m], m, d, [seed, 8, k]).count
+        for k in range(len(rots))
     ]
     full = _to_score(coarse)
     scored = {
-        k: _score(pts[k], feats[k], tp, tf, ti, num_points, d, [seed, 9, k], scorer) for k in full
+        k: _score(pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer)
+        for k in full
     }
     scores = [scored[k].count if k in scored else 0 for k in range(len(rots))]
     best = int(np.argmax(scores))  # ties: the lowest index
@@ -290,18 +299,16 @@ def search(
     rival = _rival(scores, best)
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
-    tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tf) for k in starts]
+    tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
     for r in range(rounds):
         live = [t for t in tracks if t.live and t.scored.count >= 3]  # < 3: nothing to turn by
         if not live:
             break
         turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
         copies = [(src @ u.T).astype(np.float32) for u in turns]
-        if model.it is not None:  # the target's features depend on its partner
-            copies.append(tgt)
-        p2, f2 = _features(model, copies, voxel_size, partner=len(copies) - 1)
+        p2, f2, _, tfs2 = _features(model, copies, tgt, voxel_size)
         for i, (t, u) in enumerate(zip(live, turns, strict=True)):
-            tf2 = f2[-1] if model.it is not None else t.tf
+            tf2 = tfs2[i]
             s2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer)
             t.history.append(s2.count)
             if s2.count > t.scored.count:
