@@ -779,36 +779,44 @@ mod tests {
 
     #[test]
     fn weight_grad_matches_the_definition() {
-        for &(c_in, c_out) in &[(5, 12), (1, 16), (32, 64)] {
+        // (5, 12), (1, 16): the rank-1 loop; (32, 64), (7, 48), (20, 128): the GEMM
+        for &(c_in, c_out) in &[(5, 12), (1, 16), (32, 64), (7, 48), (20, 128)] {
             let p = random_pairs(100, 2500, 27, 9, false);
             let x = dense(100 * c_in, 1, |v| v);
             let g = dense(2500 * c_out, 2, |v| v);
             let got = weight_grad(&x, c_in, &g, c_out, &p).unwrap();
-            for k in 0..27 {
-                for i in 0..c_in {
-                    for o in 0..c_out {
-                        let want: f64 = (p.ptr[k]..p.ptr[k + 1])
-                            .map(|q| {
-                                x[p.cols[q] as usize * c_in + i] * g[p.rows[q] as usize * c_out + o]
-                            })
-                            .sum();
-                        let v = got[(k * c_in + i) * c_out + o];
-                        assert!((v - want).abs() < 1e-9, "{v} vs {want}");
-                    }
-                }
+            for (v, want) in got.iter().zip(grad_reference(&x, c_in, &g, c_out, &p)) {
+                assert!((v - want).abs() < 1e-9, "{v} vs {want}");
             }
         }
     }
 
+    /// `gw[k][i][o] = Σ_{pairs q of offset k} x[col_q][i] g[row_q][o]`, as written.
+    fn grad_reference(x: &[f64], c_in: usize, g: &[f64], c_out: usize, p: &Pairs) -> Vec<f64> {
+        let mut out = vec![0.0; p.volume() * c_in * c_out];
+        for k in 0..p.volume() {
+            for q in p.ptr[k]..p.ptr[k + 1] {
+                let (c, r) = (p.cols[q] as usize, p.rows[q] as usize);
+                for i in 0..c_in {
+                    for o in 0..c_out {
+                        out[(k * c_in + i) * c_out + o] += x[c * c_in + i] * g[r * c_out + o];
+                    }
+                }
+            }
+        }
+        out
+    }
+
     #[test]
     fn single_precision_weight_grad_matches_the_definition() {
-        // f32: (4, 16) the rank-1 loop, (64, 32) and (3, 16) the gathered GEMM
-        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16)] {
+        // f32: (4, 16), (3, 16) the rank-1 loop; (64, 32), (16, 128) the gathered GEMM,
+        // against the definition (not the f64 kernel, which shares the code)
+        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16), (16, 128)] {
             let p = random_pairs(300, 700, 27, 21, false);
             let x = dense(300 * c_in, 1, |v| v);
             let g = dense(700 * c_out, 2, |v| v);
             let got = weight_grad(&f32s(&x), c_in, &f32s(&g), c_out, &p).unwrap();
-            close32(&got, &weight_grad(&x, c_in, &g, c_out, &p).unwrap(), 1e-3);
+            close32(&got, &grad_reference(&x, c_in, &g, c_out, &p), 1e-3);
         }
     }
 
