@@ -121,25 +121,33 @@ class SearchResult:
     scored: Scored | None = None
 
 
-def _features(model: Any, sources: list[np.ndarray], target: np.ndarray, voxel_size: float):
+def _features(
+    model: Any,
+    sources: list[np.ndarray],
+    target: np.ndarray,
+    voxel_size: float,
+    described: tuple[np.ndarray, np.ndarray] | None = None,
+):
     """Voxels and features of every source copy and of the target, in one batch:
     ``(pts, feats, tp, tfs)`` with ``tfs[i]`` the target's features to match copy ``i``
     with. With an Interaction Transformer the target's features depend on its partner, so
-    the target is described once beside each copy (its plan built once); without one,
-    every copy shares one description of it."""
+    the target is described once beside each copy (its plan built once). Without one,
+    every copy shares one description, and ``described`` (the target's voxels and
+    features from an earlier call) is used instead of describing it again."""
     import torch
 
     from .geometry import voxelize
     from .model.fold import inference_model, inference_threads
     from .model.plan import collate_plans
 
+    net = inference_model(model)
+    n = len(sources)
+    reuse = described is not None and net.it is None
     pts, plans = [], []
-    for p in [*sources, target]:
+    for p in sources if reuse else [*sources, target]:
         coords, index = voxelize(p, voxel_size)
         pts.append(p[index])
         plans.append(model.plan(coords))
-    net = inference_model(model)
-    n = len(sources)
     pairs: list[tuple[int, int]] = []
     if net.it is not None:  # one target per copy: plans [s_0 .. s_n-1, t x n]
         plans += [plans[-1]] * (n - 1)
@@ -147,6 +155,9 @@ def _features(model: Any, sources: list[np.ndarray], target: np.ndarray, voxel_s
     with torch.inference_mode(), inference_threads(net):
         batch = collate_plans(plans, net.device)
         feats = [f.float().cpu().numpy() for f in batch.split(net.forward_batch(batch, pairs))]
+    if reuse:
+        tp, tf = described
+        return pts, feats, tp, [tf] * n
     tfs = feats[n:] if pairs else [feats[n]] * n
     return pts[:n], feats[:n], pts[n], tfs
 
@@ -306,7 +317,7 @@ def search(
             break
         turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
         copies = [(src @ u.T).astype(np.float32) for u in turns]
-        p2, f2, _, tfs2 = _features(model, copies, tgt, voxel_size)
+        p2, f2, _, tfs2 = _features(model, copies, tgt, voxel_size, described=(tp, tfs[0]))
         for i, (t, u) in enumerate(zip(live, turns, strict=True)):
             tf2 = tfs2[i]
             s2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer)
