@@ -1,13 +1,15 @@
 """`lahnet register` against Open3D FPFH + RANSAC on the real pairs, one run.
 
     python3 benches/bench_register.py [--shared ../shared] [--threads 2] [--repeats 3]
+                                      [--no-shortcut]
 
 The three real 3DMatch pairs of ``shared/data/real/3dmatch_7-scenes-redkitchen``: wall time
 of ``lr.register`` with the bundled weights at their voxel size (voxelise, plan, features,
 matching, estimation; defaults) and of Open3D's voxel_down_sample + normals + FPFH +
 ``registration_ransac_based_on_feature_matching`` (mutual filter, 50 000 iterations,
 confidence 0.999) at the same voxel size, median of ``--repeats``; success against the
-ground truth (RRE < 15°, RTE < 0.3 m) for both. Open3D is an optional dependency.
+ground truth (RRE < 15°, RTE < 0.3 m) for both. ``--no-shortcut`` runs the rotation search
+on every pair (``shortcut=False``). Open3D is an optional dependency.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ def main() -> None:
     ap.add_argument("--shared", type=Path, default=Path(__file__).resolve().parents[2] / "shared")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-shortcut", action="store_true")
     args = ap.parse_args()
     import torch
 
@@ -42,16 +45,17 @@ def main() -> None:
     ok = lambda t, gt: rre(t, gt) < 15 and rte(t, gt) < 0.3  # noqa: E731
     print(
         f"register vs Open3D FPFH + RANSAC, {v} m voxels, {args.threads} threads, median "
-        f"of {args.repeats}"
+        f"of {args.repeats}, shortcut {'off' if args.no_shortcut else 'on'}"
     )
     print(f"{'pair':<6}{'lahnet s':>10}{'ok':>4}{'Open3D s':>10}{'ok':>4}{'ratio':>8}")
     ratios = []
-    lr.register(bench[0].source, bench[0].target, model=model)  # warm up
+    opts = {"shortcut": not args.no_shortcut}
+    lr.register(bench[0].source, bench[0].target, model=model, **opts)  # warm up
     for p in bench:
         ours, theirs = [], []
         for _ in range(args.repeats):
             t = time.perf_counter()
-            r = lr.register(p.source, p.target, model=model)
+            r = lr.register(p.source, p.target, model=model, **opts)
             ours.append(time.perf_counter() - t)
             t = time.perf_counter()
             t_o3d = open3d_fpfh_ransac(p.source, p.target, v)

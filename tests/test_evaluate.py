@@ -120,6 +120,8 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
         evaluate(cfg(bench, weights, out, estimator="sc2"), progress=False)
     with pytest.raises(ValueError, match="search_scorer"):
         cfg(bench, weights, tmp_path / "s", search_scorer="mac")
+    with pytest.raises(TypeError, match="shortcut"):
+        cfg(bench, weights, tmp_path / "s", shortcut="no")
     with pytest.raises(TypeError, match="level"):
         cfg(bench, weights, tmp_path / "s", level="estimate")
     torch.manual_seed(1)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,56 @@ def test_search_undoes_a_large_yaw_on_a_real_pair(real_pair):
 
     d, _ = cKDTree(src).query(r.src_points)
     assert d.max() < 1e-5
+
+
+def test_the_shortcut_keeps_an_unturned_source_that_already_agrees(real_pair):
+    """The real pair as recorded (a few degrees apart): the unturned source's matches are
+    mostly sc2 inliers, so nothing else is described and its estimate is the answer. The
+    same source turned 150° agrees too little; the search then runs as without the
+    shortcut, on the target described once."""
+    import lahnet_rs.rotation_search as rs
+
+    p = real_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    plain = search(model, p.source, p.target, voxel_size=0.05, reorient=0)
+    assert plain.shortcut and len(plain.scores) == 1 and np.allclose(plain.rotation, np.eye(3))
+    s = plain.scored
+    assert s.count >= rs.SHORTCUT_RATIO * len(s.correspondences) and s.count == plain.scores[0]
+    assert rre(_homog(s.transform[:3, :3]), p.transform) < 5
+    quick = search(model, p.source, p.target, voxel_size=0.05)  # then one re-orientation
+    assert quick.shortcut and quick.scores == plain.scores and len(quick.reorient_scores) == 1
+    est = _homog(quick.scored.transform[:3, :3] @ quick.rotation)  # source -> target
+    assert rre(est, p.transform) < 5
+    full = search(model, p.source, p.target, voxel_size=0.05, shortcut=False)
+    assert not full.shortcut and len(full.scores) == 12
+    assert min(30 * full.index, 360 - 30 * full.index) <= 30  # the search agrees: no turn
+    reg = lr.register(p.source, p.target)
+    assert reg.search_shortcut and reg.to_json()["search_shortcut"] and reg.search_yaw is None
+    assert rre(reg.transform, p.transform) < 5 and rte(reg.transform, p.transform) < 0.1
+    slow = lr.register(p.source, p.target, shortcut=False)
+    assert not slow.search_shortcut and len(slow.search_scores) == 12
+    turned = (p.source @ yaw_rotations(12)[5].T).astype(np.float32)
+    on = search(model, turned, p.target, voxel_size=0.05, reorient=0)
+    off = search(model, turned, p.target, voxel_size=0.05, reorient=0, shortcut=False)
+    assert not on.shortcut and on.index == off.index and on.coarse_scores == off.coarse_scores
+    np.testing.assert_allclose(on.tgt_features, off.tgt_features, atol=1e-5)
+    with pytest.raises(TypeError, match="shortcut"):
+        search(model, p.source, p.target, voxel_size=0.05, shortcut=1)
+    with pytest.raises(TypeError, match="shortcut"):
+        lr.register(p.source, p.target, shortcut="yes")
+
+
+def test_the_cli_reports_the_shortcut_and_can_switch_it_off(real_pair, tmp_path, capsys):
+    from lahnet_rs.cli import main
+
+    np.save(tmp_path / "s.npy", real_pair.source)
+    np.save(tmp_path / "t.npy", real_pair.target)
+    args = ["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy")]
+    assert main(args) == 0
+    assert "rotation search: not needed" in capsys.readouterr().out
+    assert main([*args, "--no-shortcut", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["search_shortcut"] is False and len(out["search_scores"]) == 12
 
 
 def test_register_answers_with_the_searchs_own_sc2_estimate(real_pair):

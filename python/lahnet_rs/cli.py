@@ -199,7 +199,12 @@ def register_command(args: argparse.Namespace) -> int:
         f"fitness {reg.fitness:.4f}, inlier RMSE {reg.inlier_rmse:.4f} m, "
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
     )
-    if reg.search_yaw is not None:
+    if reg.search_shortcut:
+        print(
+            f"rotation search: not needed, the unturned source agreed "
+            f"({reg.search_scores[0]} sc2 inliers)"
+        )
+    elif reg.search_yaw is not None:
         about = "levelled up" if args.level == "estimate" else f"{args.up_axis} axis"
         print(
             f"rotation search: kept the source turned {reg.search_yaw:.0f} deg about the "
@@ -326,6 +331,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "reorient": args.reorient,
         "level": args.level == "estimate",
         "search_scorer": args.search_scorer,
+        "shortcut": not args.no_shortcut,
     }
 
 
@@ -353,6 +359,12 @@ def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> 
         default=DEFAULT_SCORER,
         help="what the rotation search's full candidate scores count: sc2 inliers among "
         "every nearest feature, or RANSAC inliers among mutual matches",
+    )
+    p.add_argument(
+        "--no-shortcut",
+        action="store_true",
+        help="always run the rotation search (by default an unturned source whose matches "
+        "are 40%% sc2 inliers is kept without it)",
     )
 
 

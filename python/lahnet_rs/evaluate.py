@@ -69,6 +69,7 @@ class EvalConfig:
     reorient: int = DEFAULT_REORIENT  # re-orientation rounds after the search
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
     search_scorer: str = DEFAULT_SCORER  # what the search's full scores count
+    shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -117,6 +118,8 @@ class EvalConfig:
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         check_options(self.level, self.search_scorer, "search_scorer")
+        if not isinstance(self.shortcut, bool):
+            raise TypeError(f"shortcut must be a bool, got {type(self.shortcut).__name__}")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -248,6 +251,7 @@ class Features:
             reorient=self.cfg.reorient,
             level=self.cfg.level,
             scorer=self.cfg.search_scorer,
+            shortcut=self.cfg.shortcut,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

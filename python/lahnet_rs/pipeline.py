@@ -90,6 +90,8 @@ class Registration:
     # rotation search: the yaw (degrees) of the kept candidate and every candidate's score
     search_yaw: float | None = None
     search_scores: list[int] = field(default_factory=list)
+    # the unturned source agreed and no candidate was described (search_scores: its score)
+    search_shortcut: bool = False
 
     @property
     def fitness(self) -> float:
@@ -142,6 +144,7 @@ class Registration:
             "icp_iterations": None if self.icp is None else self.icp.iterations,
             "search_yaw_deg": self.search_yaw,
             "search_scores": self.search_scores,
+            "search_shortcut": self.search_shortcut,
             "timings_s": self.timings,
         }
 
@@ -276,6 +279,7 @@ def register(
     reorient: int = DEFAULT_REORIENT,
     level: bool = True,
     search_scorer: str = DEFAULT_SCORER,
+    shortcut: bool = True,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -294,7 +298,9 @@ def register(
     more times turned by the kept estimate's rotation (0: not); with ``level`` the yaws are
     about each cloud's up direction estimated from its horizontal surfaces
     (:mod:`lahnet_rs.up`) instead of the fixed axis; ``search_scorer`` is what the search's
-    full scores count (``"sc2"``: sc2 inliers among every nearest feature; ``"ransac"``).
+    full scores count (``"sc2"``: sc2 inliers among every nearest feature; ``"ransac"``);
+    with ``shortcut`` an unturned source that already agrees well (40 % of its matches are
+    sc2 inliers) is kept without the search.
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -315,16 +321,20 @@ def register(
         reorient=reorient,
         level=level,
         scorer=search_scorer,
+        shortcut=shortcut,
     )
     sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
     steps = len(r.scores)
     yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
+    if r.shortcut:
+        yaw, scores = None, r.scores
+    found = {"search_yaw": yaw, "search_scores": scores, "search_shortcut": r.shortcut}
     t_feat = time.perf_counter() - t0
     reused = _search_estimate(r, estimator, mutual, n, ransac)
     if reused is not None:  # the search already ran register's estimator on these matches
         reg = _registration(*reused, {}, 2 * size, refine, sv, tv)
         timings = {"features": t_feat, **reg.timings, "total": time.perf_counter() - t_all}
-        return replace(reg, timings=timings, search_yaw=yaw, search_scores=scores)
+        return replace(reg, timings=timings, **found)
     rng = np.random.default_rng(seed)
     si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))
     ti = np.sort(rng.choice(len(tv), min(n, len(tv)), replace=False))
@@ -340,7 +350,7 @@ def register(
         "total": time.perf_counter() - t_all,
     }
     matching = "mutual" if mutual else "all"
-    return replace(reg, timings=timings, matching=matching, search_yaw=yaw, search_scores=scores)
+    return replace(reg, timings=timings, matching=matching, **found)
 
 
 def _search_estimate(

@@ -66,6 +66,11 @@ DECIDED_NEIGHBOURS = 0
 #: docs/evaluation.md, "Scoring") or ``"ransac"``.
 DEFAULT_SCORER = "sc2"
 SCORERS = ("sc2", "ransac")
+#: The shortcut (``shortcut=True``): the unturned source is scored first, as a full
+#: candidate is with sc2, and kept without the search when at least this share of its
+#: nearest-feature matches are inliers of the estimate. Set on the dev-train pairs, where
+#: wrong estimates reached 0.26 at most (docs/evaluation.md, "Shortcut").
+SHORTCUT_RATIO = 0.4
 
 
 def check_options(level: Any, scorer: Any, scorer_name: str = "scorer") -> None:
@@ -106,7 +111,9 @@ class SearchResult:
     the winner's first, then a far rival's when the coarse stage was undecided; ``ups``:
     the source's and the target's :class:`~lahnet_rs.up.Up` when the clouds were levelled;
     ``scored``: the kept copy's :class:`Scored` (its estimate maps ``rotation`` applied to
-    the source onto the target)."""
+    the source onto the target); ``shortcut``: the unturned source agreed well enough that
+    no yaw candidate was described (then ``scores`` holds its score alone and
+    ``reorient_scores`` its re-orientations')."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -119,6 +126,7 @@ class SearchResult:
     reorient_scores: list[list[int]] | None = None
     ups: tuple[Up, Up] | None = None
     scored: Scored | None = None
+    shortcut: bool = False
 
 
 def _features(
@@ -214,6 +222,25 @@ def _rival(scores: list[int], best: int) -> int | None:
     return max(far, key=lambda j: (scores[j], -j)) if far else None
 
 
+def _shortcut(
+    model: Any,
+    src: np.ndarray,
+    tgt: np.ndarray,
+    voxel_size: float,
+    ti: np.ndarray,
+    num_points: int,
+    distance: float,
+    seed: int,
+) -> tuple[_Track | None, np.ndarray, np.ndarray]:
+    """The unturned source scored with sc2: ``(track, tp, tf)``, the track None unless it
+    agrees (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's description, to reuse."""
+    pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size)
+    s = _score(pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2")
+    agrees = s.count >= CONFIDENT_INLIERS and s.count >= SHORTCUT_RATIO * len(s.correspondences)
+    track = _Track(0, np.eye(3), s, pts[0], feats[0], tfs[0]) if agrees else None
+    return track, tp, tfs[0]
+
+
 @dataclass(eq=False)  # compared by identity: fields hold arrays
 class _Track:
     """A candidate being re-oriented: the yaw candidate it started from, its rotation,
@@ -228,6 +255,56 @@ class _Track:
     tf: np.ndarray
     history: list[int] = field(default_factory=list)
     live: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class _Again:
+    """What re-describing and re-scoring a turned source needs: the model, the thinned
+    source, the voxelised target with its description ``(tp, tf)``, the target sample
+    ``ti`` and the scoring settings."""
+
+    model: Any
+    src: np.ndarray
+    tgt: np.ndarray
+    voxel_size: float
+    tp: np.ndarray
+    tf: np.ndarray
+    ti: np.ndarray
+    num_points: int
+    distance: float
+    seed: int
+    scorer: str
+
+    def reorient(self, tracks: list[_Track], rounds: int) -> _Track:
+        """``rounds`` of re-orientation (see :func:`search`); the best-scoring track."""
+        for r in range(rounds):
+            live = [t for t in tracks if t.live and t.scored.count >= 3]  # < 3: no turn
+            if not live:
+                break
+            turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
+            copies = [(self.src @ u.T).astype(np.float32) for u in turns]
+            p2, f2, _, tfs2 = _features(
+                self.model, copies, self.tgt, self.voxel_size, described=(self.tp, self.tf)
+            )
+            for i, (t, u) in enumerate(zip(live, turns, strict=True)):
+                seed = [self.seed, 10, r, t.start]
+                s2 = _score(
+                    p2[i],
+                    f2[i],
+                    self.tp,
+                    tfs2[i],
+                    self.ti,
+                    self.num_points,
+                    self.distance,
+                    seed,
+                    self.scorer,
+                )
+                t.history.append(s2.count)
+                if s2.count > t.scored.count:
+                    t.rot, t.scored, t.sp, t.sf, t.tf = u, s2, p2[i], f2[i], tfs2[i]
+                else:
+                    t.live = False
+        return max(tracks, key=lambda t: t.scored.count)  # ties: the first (the winner's)
 
 
 def search(
@@ -245,6 +322,7 @@ def search(
     reorient: int = DEFAULT_REORIENT,
     level: bool = True,
     scorer: str = DEFAULT_SCORER,
+    shortcut: bool = True,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -265,7 +343,13 @@ def search(
 
     The coarse stage scores with RANSAC on mutual matches (what its thresholds were set
     on); the full scores and the re-orientations with ``scorer``: ``"sc2"`` on every
-    nearest feature (the default) or ``"ransac"`` on the mutual ones."""
+    nearest feature (the default) or ``"ransac"`` on the mutual ones.
+
+    With ``shortcut`` (and the sc2 scorer) the unturned source is described and scored
+    first; when at least ``SHORTCUT_RATIO`` of its matches are inliers (and at least
+    ``CONFIDENT_INLIERS``), it takes the place of the yaw search's winner: no yaw candidate
+    is described, and the ``reorient`` rounds start from it. Otherwise the search runs,
+    reusing that description of the target."""
     from ._validate import as_device
     from .geometry import voxel_downsample
     from .model import extract_features
@@ -274,6 +358,8 @@ def search(
     if device is not None:
         model = model.to(as_device(device))
     check_options(level, scorer)
+    if not isinstance(shortcut, bool):
+        raise TypeError(f"shortcut must be a bool, got {type(shortcut).__name__}")
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -284,16 +370,29 @@ def search(
     # voxelised once here: the up estimate and the network see the same voxels (voxelising
     # again keeps every point, in order)
     tgt = voxel_downsample(np.asarray(target, np.float32), voxel_size)
+    d = 2 * voxel_size if distance is None else float(distance)
+    rounds = integer(reorient, "reorient", minimum=0, maximum=10)
+    ti = np.random.default_rng([seed, 7]).choice(len(tgt), min(num_points, len(tgt)), replace=False)
+    described = None
+    if shortcut and scorer == "sc2":
+        track, tp, tf = _shortcut(model, src, tgt, voxel_size, ti, num_points, d, seed)
+        if track is not None:  # kept as it is, then re-oriented as a search's winner is
+            first = track.scored.count
+            again = _Again(model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer)
+            kept = again.reorient([track], rounds)
+            sp = (kept.sp @ kept.rot).astype(np.float32)
+            return SearchResult(
+                sp, kept.sf, tp, kept.tf, 0, [first], None, kept.rot, [track.history],
+                scored=kept.scored, shortcut=True,
+            )  # fmt: skip
+        described = (tp, tf)
     ups = None
     if level:
         ups = (estimate_up(src, voxel_size, axis), estimate_up(tgt, voxel_size, axis))
         ls, lt = (leveling(u.direction, axis) for u in ups)
         rots = np.einsum("ji,kjl,lm->kim", lt, rots, ls)  # L_t^T Y_k L_s
     copies = [(src @ r.T).astype(np.float32) for r in rots]
-    pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size)
-    d = 2 * voxel_size if distance is None else float(distance)
-    rounds = integer(reorient, "reorient", minimum=0, maximum=10)
-    ti = np.random.default_rng([seed, 7]).choice(len(tp), min(num_points, len(tp)), replace=False)
+    pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
     m = min(COARSE_POINTS, num_points)
     coarse = [
         _score(pts[k], feats[k], tp, tfs[k], ti[:m], m, d, [seed, 8, k]).count
@@ -311,22 +410,8 @@ def search(
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
     tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
-    for r in range(rounds):
-        live = [t for t in tracks if t.live and t.scored.count >= 3]  # < 3: nothing to turn by
-        if not live:
-            break
-        turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
-        copies = [(src @ u.T).astype(np.float32) for u in turns]
-        p2, f2, _, tfs2 = _features(model, copies, tgt, voxel_size, described=(tp, tfs[0]))
-        for i, (t, u) in enumerate(zip(live, turns, strict=True)):
-            tf2 = tfs2[i]
-            s2 = _score(p2[i], f2[i], tp, tf2, ti, num_points, d, [seed, 10, r, t.start], scorer)
-            t.history.append(s2.count)
-            if s2.count > t.scored.count:
-                t.rot, t.scored, t.sp, t.sf, t.tf = u, s2, p2[i], f2[i], tf2
-            else:
-                t.live = False
-    kept = max(tracks, key=lambda t: t.scored.count)  # ties: the winner's track
+    again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer)
+    kept = again.reorient(tracks, rounds)
     # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
     sp = (kept.sp @ kept.rot).astype(np.float32)
     hist = [t.history for t in tracks]

@@ -1,0 +1,73 @@
+"""Where the rotation search's shortcut may be trusted (docs/evaluation.md, "Shortcut"):
+for every pair of the dev scene's benchmarks in one split, the unturned source scored as
+the shortcut scores it (sc2 inliers among every nearest feature of 5000 sampled voxels),
+the share of its matches that are inliers, and whether its estimate is right (RRE < 15°,
+RTE < 0.3 m). Prints the largest share a wrong estimate reached and how many pairs reach
+each share, right and wrong.
+
+    python3 scripts/shortcut_ratios.py --split dev-train [--weights default] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+import lahnet_rs as lr
+from lahnet_rs.data.devsplit import dev_paths, split_fragments
+from lahnet_rs.geometry import voxel_downsample
+from lahnet_rs.metrics import rre, rte
+from lahnet_rs.pipeline import resolve_model
+from lahnet_rs.rotation_search import _features, _score
+
+
+def _share(model, src: np.ndarray, tgt: np.ndarray, voxel: float) -> tuple[float, np.ndarray]:
+    """The shortcut's inlier share and estimate (the same samples and seeds as search)."""
+    src = voxel_downsample(np.asarray(src, np.float32), voxel / 4)
+    tgt = voxel_downsample(np.asarray(tgt, np.float32), voxel)
+    ti = np.random.default_rng([0, 7]).choice(len(tgt), min(5000, len(tgt)), replace=False)
+    pts, feats, tp, tfs = _features(model, [src], tgt, voxel)
+    s = _score(pts[0], feats[0], tp, tfs[0], ti, 5000, 2 * voxel, [0, 11], "sc2")
+    return s.count / max(len(s.correspondences), 1), s.transform
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--split", choices=("dev-train", "dev-val"), required=True)
+    ap.add_argument("--weights", default="default")
+    ap.add_argument("--voxel", type=float, default=0.05)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    lr.set_num_threads(args.threads)
+    model = resolve_model(args.weights)
+    root, gt = dev_paths()
+    scene = "7-scenes-redkitchen"
+    keep = set(split_fragments(args.split))
+    cuts = (0.2, 0.3, 0.4, 0.5)
+    print(
+        f"| {args.split} | pairs | right | largest wrong share | "
+        + " | ".join(f"share >= {c}: right / wrong" for c in cuts)
+        + " |"
+    )
+    print("|---" * (4 + len(cuts)) + "|")
+    for bench in ("3DMatch", "3DLoMatch"):
+        rows = []
+        for r in lr.read_gt_log(gt / bench / scene / "gt.log"):
+            if r.i in keep and r.j in keep:
+                src = lr.read_points(root / scene / f"cloud_bin_{r.j}.pth")
+                tgt = lr.read_points(root / scene / f"cloud_bin_{r.i}.pth")
+                share, est = _share(model, src, tgt, args.voxel)
+                t = np.asarray(r.matrix)
+                rows.append((share, rre(est, t) < 15 and rte(est, t) < 0.3))
+        wrong = max((s for s, ok in rows if not ok), default=0.0)
+        cells = [
+            f"{sum(ok for s, ok in rows if s >= c)} / {sum(not ok for s, ok in rows if s >= c)}"
+            for c in cuts
+        ]
+        right = sum(ok for _, ok in rows)
+        print(f"| {bench} | {len(rows)} | {right} | {wrong:.3f} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
