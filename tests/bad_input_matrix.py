@@ -375,7 +375,10 @@ def run_matrix(report: Path, *, case_seconds: float = CASE_SECONDS + 10) -> list
 
 
 def _rows(report: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in report.read_text().splitlines() if line.strip()]
+    """The complete lines of the report: the parent polls it while a child may be in the
+    middle of writing one (a partial last line was read once, on a loaded machine)."""
+    lines = report.read_text().split("\n")[:-1]  # what follows the last newline is unfinished
+    return [json.loads(line) for line in lines if line.strip()]
 
 
 if __name__ == "__main__":

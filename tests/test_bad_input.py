@@ -187,6 +187,11 @@ def test_nan_never_counts_in_metrics():
         metrics.feature_match_recall([0.2, float("nan")])
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         metrics.feature_match_recall([0.2, 1.5])
+    # complex values are refused, not cast to their real part (numpy warns and drops it)
+    with pytest.raises(TypeError, match="inlier_ratios"):
+        metrics.feature_match_recall(np.array([0.2, 0.3 + 1j]))
+    with pytest.raises(TypeError, match="info"):
+        metrics.rmse_3dmatch(np.eye(4), np.eye(4), np.eye(6) * (1 + 1j))
 
 
 def test_radius_pairs_refuses_an_output_beyond_its_limit(monkeypatch):

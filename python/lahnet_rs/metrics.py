@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ._validate import as_points, number, positive_float
-from .correspond import as_transform, check_rotation
+from .correspond import _numeric, as_transform, check_rotation
 from .ransac import as_correspondences
 
 
@@ -67,7 +67,7 @@ def inlier_ratio(src: Any, tgt: Any, correspondences: Any, t_gt: Any, tau1: floa
 
 def feature_match_recall(inlier_ratios: Sequence[float], tau2: float = 0.05) -> float:
     """Share of pairs whose inlier ratio is at least ``tau2`` (FCGF's ``>=``)."""
-    ir = np.asarray(inlier_ratios, dtype=np.float64)
+    ir = _numeric(inlier_ratios, "inlier_ratios")  # complex or object: refused, not cast
     if ir.ndim != 1:
         raise ValueError(f"inlier_ratios must be a flat sequence, got shape {ir.shape}")
     if not (np.isfinite(ir).all() and ((ir >= 0) & (ir <= 1)).all()):
@@ -108,7 +108,7 @@ def quaternion(r: Any) -> npt.NDArray[np.float64]:
 def registration_error_3dmatch(t_est: Any, t_gt: Any, info: Any) -> float:
     """The toolbox's ``p = er^T Sigma er / Sigma(1,1)`` (a squared error, m^2)."""
     a, g = as_transform(t_est, "t_est"), as_transform(t_gt, "t_gt")
-    sigma = np.asarray(info, dtype=np.float64)
+    sigma = _numeric(info, "info")
     if sigma.shape != (6, 6):
         raise ValueError(f"info must have shape (6, 6), got {sigma.shape}")
     d = np.linalg.inv(g) @ a
