@@ -382,9 +382,17 @@ def search(
             kept = again.reorient([track], rounds)
             sp = (kept.sp @ kept.rot).astype(np.float32)
             return SearchResult(
-                sp, kept.sf, tp, kept.tf, 0, [first], None, kept.rot, [track.history],
-                scored=kept.scored, shortcut=True,
-            )  # fmt: skip
+                src_points=sp,
+                src_features=kept.sf,
+                tgt_points=tp,
+                tgt_features=kept.tf,
+                index=0,
+                scores=[first],
+                rotation=kept.rot,
+                reorient_scores=[track.history],
+                scored=kept.scored,
+                shortcut=True,
+            )
         described = (tp, tf)
     ups = None
     if level:
