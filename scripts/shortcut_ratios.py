@@ -16,19 +16,16 @@ import numpy as np
 
 import lahnet_rs as lr
 from lahnet_rs.data.devsplit import dev_paths, split_fragments
-from lahnet_rs.geometry import voxel_downsample
 from lahnet_rs.metrics import rre, rte
 from lahnet_rs.pipeline import resolve_model
-from lahnet_rs.rotation_search import _features, _score
+from lahnet_rs.rotation_search import _prepare, _shortcut
 
 
 def _share(model, src: np.ndarray, tgt: np.ndarray, voxel: float) -> tuple[float, np.ndarray]:
-    """The shortcut's inlier share and estimate (the same samples and seeds as search)."""
-    src = voxel_downsample(np.asarray(src, np.float32), voxel / 4)
-    tgt = voxel_downsample(np.asarray(tgt, np.float32), voxel)
-    ti = np.random.default_rng([0, 7]).choice(len(tgt), min(5000, len(tgt)), replace=False)
-    pts, feats, tp, tfs = _features(model, [src], tgt, voxel)
-    s = _score(pts[0], feats[0], tp, tfs[0], ti, 5000, 2 * voxel, [0, 11], "sc2")
+    """The shortcut's inlier share and estimate (search's own samples and seeds, seed 0)."""
+    src, tgt, ti = _prepare(src, tgt, voxel, 5000, 0)
+    track, _, _, _ = _shortcut(model, src, tgt, voxel, ti, 5000, 2 * voxel, 0)
+    s = track.scored
     return s.count / max(len(s.correspondences), 1), s.transform
 
 

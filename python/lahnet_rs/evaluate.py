@@ -117,9 +117,7 @@ class EvalConfig:
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
-        check_options(self.level, self.search_scorer, "search_scorer")
-        if not isinstance(self.shortcut, bool):
-            raise TypeError(f"shortcut must be a bool, got {type(self.shortcut).__name__}")
+        check_options(self.level, self.search_scorer, "search_scorer", self.shortcut)
         self.num_points = tuple(int(v) for v in self.num_points)
 
 

@@ -73,11 +73,14 @@ SCORERS = ("sc2", "ransac")
 SHORTCUT_RATIO = 0.4
 
 
-def check_options(level: Any, scorer: Any, scorer_name: str = "scorer") -> None:
-    """Refuses a ``level`` that is not a bool and an unknown scorer (``scorer_name``: the
-    caller's name for it, for the message)."""
-    if not isinstance(level, bool):
-        raise TypeError(f"level must be a bool, got {type(level).__name__}")
+def check_options(
+    level: Any, scorer: Any, scorer_name: str = "scorer", shortcut: Any = True
+) -> None:
+    """Refuses a ``level`` or ``shortcut`` that is not a bool and an unknown scorer
+    (``scorer_name``: the caller's name for it, for the message)."""
+    for name, flag in (("level", level), ("shortcut", shortcut)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"{name} must be a bool, got {type(flag).__name__}")
     if scorer not in SCORERS:
         raise ValueError(f"{scorer_name} must be one of {', '.join(SCORERS)}, got {scorer!r}")
 
@@ -222,6 +225,23 @@ def _rival(scores: list[int], best: int) -> int | None:
     return max(far, key=lambda j: (scores[j], -j)) if far else None
 
 
+def _prepare(
+    source: np.ndarray, target: np.ndarray, voxel_size: float, num_points: int, seed: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The thinned source, the voxelised target and the sample of its voxels every
+    candidate is scored on: ``(src, tgt, ti)``."""
+    from .geometry import voxel_downsample
+
+    # Every turned copy is voxelised again; a dense scan first loses its duplicates at a
+    # quarter voxel (kept points are input points, so the voxels barely change).
+    src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
+    # voxelised once here: the up estimate and the network see the same voxels (voxelising
+    # again keeps every point, in order)
+    tgt = voxel_downsample(np.asarray(target, np.float32), voxel_size)
+    ti = np.random.default_rng([seed, 7]).choice(len(tgt), min(num_points, len(tgt)), replace=False)
+    return src, tgt, ti
+
+
 def _shortcut(
     model: Any,
     src: np.ndarray,
@@ -231,14 +251,14 @@ def _shortcut(
     num_points: int,
     distance: float,
     seed: int,
-) -> tuple[_Track | None, np.ndarray, np.ndarray]:
-    """The unturned source scored with sc2: ``(track, tp, tf)``, the track None unless it
-    agrees (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's description, to reuse."""
+) -> tuple[_Track, bool, np.ndarray, np.ndarray]:
+    """The unturned source scored with sc2: ``(track, agrees, tp, tf)``, ``agrees`` when
+    enough of its matches are inliers (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's
+    description, to reuse."""
     pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size)
     s = _score(pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2")
     agrees = s.count >= CONFIDENT_INLIERS and s.count >= SHORTCUT_RATIO * len(s.correspondences)
-    track = _Track(0, np.eye(3), s, pts[0], feats[0], tfs[0]) if agrees else None
-    return track, tp, tfs[0]
+    return _Track(0, np.eye(3), s, pts[0], feats[0], tfs[0]), agrees, tp, tfs[0]
 
 
 @dataclass(eq=False)  # compared by identity: fields hold arrays
@@ -351,48 +371,27 @@ def search(
     is described, and the ``reorient`` rounds start from it. Otherwise the search runs,
     reusing that description of the target."""
     from ._validate import as_device
-    from .geometry import voxel_downsample
     from .model import extract_features
     from .up import estimate_up, leveling
 
     if device is not None:
         model = model.to(as_device(device))
-    check_options(level, scorer)
-    if not isinstance(shortcut, bool):
-        raise TypeError(f"shortcut must be a bool, got {type(shortcut).__name__}")
+    check_options(level, scorer, shortcut=shortcut)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
         return SearchResult(sp, sf, tp, tf, 0, [0])
-    # Every turned copy is voxelised again; a dense scan first loses its duplicates at a
-    # quarter voxel (kept points are input points, so the voxels barely change).
-    src = voxel_downsample(np.asarray(source, np.float32), voxel_size / 4)
-    # voxelised once here: the up estimate and the network see the same voxels (voxelising
-    # again keeps every point, in order)
-    tgt = voxel_downsample(np.asarray(target, np.float32), voxel_size)
+    src, tgt, ti = _prepare(source, target, voxel_size, num_points, seed)
     d = 2 * voxel_size if distance is None else float(distance)
     rounds = integer(reorient, "reorient", minimum=0, maximum=10)
-    ti = np.random.default_rng([seed, 7]).choice(len(tgt), min(num_points, len(tgt)), replace=False)
     described = None
     if shortcut and scorer == "sc2":
-        track, tp, tf = _shortcut(model, src, tgt, voxel_size, ti, num_points, d, seed)
-        if track is not None:  # kept as it is, then re-oriented as a search's winner is
+        track, agrees, tp, tf = _shortcut(model, src, tgt, voxel_size, ti, num_points, d, seed)
+        if agrees:  # kept as it is, then re-oriented as a search's winner is
             first = track.scored.count
             again = _Again(model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer)
             kept = again.reorient([track], rounds)
-            sp = (kept.sp @ kept.rot).astype(np.float32)
-            return SearchResult(
-                src_points=sp,
-                src_features=kept.sf,
-                tgt_points=tp,
-                tgt_features=kept.tf,
-                index=0,
-                scores=[first],
-                rotation=kept.rot,
-                reorient_scores=[track.history],
-                scored=kept.scored,
-                shortcut=True,
-            )
+            return _result(kept, [track], tp, [first], shortcut=True)
         described = (tp, tf)
     ups = None
     if level:
@@ -420,19 +419,32 @@ def search(
     tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
     again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer)
     kept = again.reorient(tracks, rounds)
-    # back to the source's own frame: x = R^T x' for the rotated copy x' = R x
-    sp = (kept.sp @ kept.rot).astype(np.float32)
-    hist = [t.history for t in tracks]
+    return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups)
+
+
+def _result(
+    kept: _Track,
+    tracks: list[_Track],
+    tp: np.ndarray,
+    scores: list[int],
+    *,
+    coarse: list[int] | None = None,
+    ups: tuple[Up, Up] | None = None,
+    shortcut: bool = False,
+) -> SearchResult:
+    """The kept track as a :class:`SearchResult`, its points back in the source's frame:
+    ``x = R^T x'`` for the rotated copy ``x' = R x``."""
     return SearchResult(
-        sp,
-        kept.sf,
-        tp,
-        kept.tf,
-        kept.start,
-        scores,
-        coarse,
-        kept.rot,
-        hist,
-        ups,
-        kept.scored,
+        src_points=(kept.sp @ kept.rot).astype(np.float32),
+        src_features=kept.sf,
+        tgt_points=tp,
+        tgt_features=kept.tf,
+        index=kept.start,
+        scores=scores,
+        coarse_scores=coarse,
+        rotation=kept.rot,
+        reorient_scores=[t.history for t in tracks],
+        ups=ups,
+        scored=kept.scored,
+        shortcut=shortcut,
     )
