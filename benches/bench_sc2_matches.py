@@ -2,9 +2,12 @@
 per cloud (what `register` estimates on), from the feature cache of a `lahnet evaluate` run.
 
     python3 benches/bench_sc2_matches.py OUT_DIR [--threads 2] [--pairs 20]
+        [--two-way] [--compat-distance D]
 
 OUT_DIR is an evaluate output folder (its features/*.npz); the same correspondences go to
 both estimators in the same run (inlier distance 0.1 m, RANSAC 50k cap, confidence 0.999).
+``--two-way`` adds every target voxel's nearest source feature (``lr.two_way_matches``, up to
+10 000 correspondences); ``--compat-distance`` is sc2's compatibility threshold.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ def main() -> int:
     ap.add_argument("out")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--pairs", type=int, default=20)
+    ap.add_argument("--two-way", action="store_true")
+    ap.add_argument("--compat-distance", type=float)
     args = ap.parse_args()
     lr.set_num_threads(args.threads)
     files = sorted((Path(args.out) / "features").glob("*.npz"), key=lambda p: int(p.stem))
@@ -34,20 +39,27 @@ def main() -> int:
         rng = np.random.default_rng([0, key, 5000])
         si = rng.choice(len(sp), min(5000, len(sp)), replace=False)
         ti = rng.choice(len(tp), min(5000, len(tp)), replace=False)
-        c = lr.mutual_matches(sf[si], tf[ti], mutual=False)
+        if args.two_way:
+            c = lr.two_way_matches(sf[si], tf[ti])
+        else:
+            c = lr.mutual_matches(sf[si], tf[ti], mutual=False)
         c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
-        lr.sc2(sp, tp, c, distance=0.1)  # warm-up
+        kw = {"distance": 0.1, "compat_distance": args.compat_distance}
+        lr.sc2(sp, tp, c, **kw)  # warm-up
         t = time.perf_counter()
-        lr.sc2(sp, tp, c, distance=0.1)
+        lr.sc2(sp, tp, c, **kw)
         t_sc2 = time.perf_counter() - t
         t = time.perf_counter()
         lr.ransac(sp, tp, c, distance=0.1, max_iterations=50_000, seed=key)
         rows.append((len(c), t_sc2, time.perf_counter() - t))
     k = np.array([r[0] for r in rows])
     s, r = np.array([x[1] for x in rows]), np.array([x[2] for x in rows])
-    print(f"threads={lr.get_num_threads()} pairs={len(rows)} from {args.out}")
+    print(
+        f"threads={lr.get_num_threads()} pairs={len(rows)} from {args.out} "
+        f"two_way={args.two_way} compat_distance={args.compat_distance}"
+    )
     print(f"{'correspondences':>16}{'pairs':>6}{'sc2 ms':>9}{'ransac ms':>11}{'ratio':>8}")
-    for lo, hi in ((0, 2500), (2500, 4999), (4999, 5001)):
+    for lo, hi in ((0, 2500), (2500, 4999), (4999, 5001), (5001, 10001)):
         m = (k >= lo) & (k < hi)
         if m.any():
             print(

@@ -118,6 +118,17 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
         assert pairs[row["key"]].i == row["i"]
     with pytest.raises(ValueError, match="estimate_on"):
         evaluate(cfg(bench, weights, out, estimator="sc2"), progress=False)
+    with pytest.raises(ValueError, match="compat_distance"):
+        evaluate(
+            cfg(bench, weights, out, estimator="sc2", estimate_on="all", compat_distance=0.08),
+            progress=False,
+        )
+    with pytest.raises(ValueError, match="sc2 estimator only"):
+        cfg(bench, weights, tmp_path / "s", compat_distance=0.08)
+    with pytest.raises(ValueError, match="compat_distance"):
+        cfg(bench, weights, tmp_path / "s", estimator="sc2", compat_distance=-1.0)
+    with pytest.raises(ValueError, match="estimate_on"):
+        cfg(bench, weights, tmp_path / "s", estimate_on="one-way")
     with pytest.raises(ValueError, match="search_scorer"):
         cfg(bench, weights, tmp_path / "s", search_scorer="mac")
     with pytest.raises(TypeError, match="shortcut"):
@@ -134,6 +145,44 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
     lr.LAHNet(**json.loads((Path(str(retrained) + ".json")).read_text())["config"]).save(retrained)
     with pytest.raises(ValueError, match="weights_digest"):
         evaluate(cfg(bench, retrained, tmp_path / "w"), progress=False)
+
+
+def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -> None:
+    """--estimate-on both: every sampled point's nearest feature in either direction, with
+    sc2's compatibility threshold passed through."""
+    bench, weights = setup
+    out = tmp_path / "both"
+    c = cfg(bench, weights, out, estimator="sc2", estimate_on="both", compat_distance=0.08)
+    evaluate(c, progress=False)
+    for f in sorted((out / "pairs").glob("*.json")):
+        row = json.loads(f.read_text())
+        x = row["n"]["800"]
+        z = np.load(out / "features" / f"{row['key']}.npz")
+        sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
+        rng = np.random.default_rng([0, row["key"], 800])
+        si = rng.choice(len(sp), min(800, len(sp)), replace=False)
+        ti = rng.choice(len(tp), min(800, len(tp)), replace=False)
+        m = lr.two_way_matches(sf[si], tf[ti])
+        m = np.stack([si[m[:, 0]], ti[m[:, 1]]], 1)
+        r = lr.sc2(sp, tp, m, distance=0.16, compat_distance=0.08)
+        np.testing.assert_allclose(x["transform"], r.transform)
+        assert x["corr_both"] == len(m) >= x["corr_nonmutual"]
+        assert x["est_inliers"] == int(r.inliers.sum())
+
+
+def test_sc2_sweep_reproduces_the_runner(setup, tmp_path: Path) -> None:
+    """scripts/sc2_sweep.py re-samples the cached features as the runner does: its base
+    setting's RR equals the runner's pooled RR of the same pairs."""
+    bench, weights = setup
+    out = tmp_path / "sweep"
+    evaluate(cfg(bench, weights, out, estimator="sc2", estimate_on="all"), progress=False)
+    rows = [json.loads(f.read_text()) for f in sorted((out / "pairs").glob("*.json"))]
+    ok = [r["n"]["800"]["success"] for r in rows if r["j"] - r["i"] > 1]
+    script = Path(__file__).parents[1] / "scripts" / "sc2_sweep.py"
+    run = [sys.executable, str(script), str(out), "--variants", "base,cd05", "--num-points", "800"]
+    text = subprocess.run(run, capture_output=True, text=True, check=True).stdout
+    base = next(line for line in text.splitlines() if line.split()[:1] == ["base"])
+    assert f"RR {100 * np.mean(ok):5.1f}" in base and f"pairs={len(ok)}" in text
 
 
 def test_real_benchmark_files(bench_dir: Path, real_dir: Path, setup, tmp_path: Path) -> None:

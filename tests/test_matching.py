@@ -68,3 +68,26 @@ def test_bad_and_empty_input():
     with pytest.raises(TypeError):
         lr.mutual_matches(np.array([["x"] * 8]), a)
     assert lr.mutual_matches(np.zeros((0, 8)), a).shape == (0, 2)
+
+
+@pytest.mark.parametrize(("n", "m", "dim"), [(300, 257, 32), (64, 1000, 8), (5, 3, 1)])
+def test_two_way_is_the_union_of_both_directions(rng, n, m, dim):
+    a = rng.integers(0, 3, size=(n, dim)).astype(np.float32)
+    b = rng.integers(0, 3, size=(m, dim)).astype(np.float32)
+    fwd = {(i, j) for i, j in brute_matches(a, b, False)}
+    bwd = {(i, j) for j, i in brute_matches(b, a, False)}
+    got = lr.two_way_matches(a, b)
+    assert got.dtype == np.int64 and got.shape[1] == 2
+    assert [tuple(p) for p in got] == sorted(fwd | bwd)
+    assert max(n, m) <= len(got) <= n + m
+
+
+def test_two_way_bad_and_empty_input():
+    a = np.zeros((4, 8), np.float32)
+    with pytest.raises(ValueError, match="dimensions differ"):
+        lr.two_way_matches(a, np.zeros((4, 7)))
+    with pytest.raises(ValueError, match="NaN"):
+        lr.two_way_matches(a, np.full((2, 8), np.nan))
+    with pytest.raises(TypeError):
+        lr.two_way_matches(a, np.ones((2, 8), complex))
+    assert lr.two_way_matches(np.zeros((0, 8)), a).shape == (0, 2)

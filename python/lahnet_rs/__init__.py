@@ -11,7 +11,7 @@ from typing import Any
 
 from . import gtlog, metrics, up
 from ._native import LahnetError, __version__
-from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs
+from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs, two_way_matches
 from .geometry import (
     DEFAULT_SCHEME,
     SCHEMES,
@@ -65,6 +65,7 @@ __all__ = [
     "register",
     "sc2",
     "set_num_threads",
+    "two_way_matches",
     "up",
     "voxel_downsample",
     "voxelize",

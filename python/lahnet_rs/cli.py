@@ -256,6 +256,7 @@ def evaluate_command(args: argparse.Namespace) -> int:
         split=args.split,
         estimator=args.estimator,
         estimate_on=args.estimate_on,
+        compat_distance=args.compat_distance,
         method=args.method,
         weights=args.weights,
         voxel_size=args.voxel_size,
@@ -473,10 +474,17 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--estimate-on",
-        choices=("mutual", "all"),
+        choices=("mutual", "all", "both"),
         default="mutual",
-        help="correspondences given to the estimator: mutual nearest features, or every "
-        "sampled source point's nearest target feature (SC2-PCR's input)",
+        help="correspondences given to the estimator: mutual nearest features, every "
+        "sampled source point's nearest target feature (SC2-PCR's input), or those and "
+        "every target point's nearest source feature (two-way)",
+    )
+    p.add_argument(
+        "--compat-distance",
+        type=float,
+        help="sc2's compatibility threshold in metres (default: its inlier distance; "
+        "half of it suits low-inlier features such as FPFH, docs/estimation.md)",
     )
     p.add_argument("--weights", default="default", help="model saved by LAHNet.save")
     p.add_argument(

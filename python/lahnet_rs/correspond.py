@@ -71,6 +71,21 @@ def mutual_matches(feat_src: Any, feat_tgt: Any, *, mutual: bool = True) -> npt.
     return _native.mutual_matches(a, b, bool(mutual))
 
 
+def two_way_matches(feat_src: Any, feat_tgt: Any) -> npt.NDArray[np.int64]:
+    """(K, 2) int64 pairs ``(i_src, j_tgt)``: every source row with its nearest target and
+    every target row with its nearest source (the same exact search as
+    :func:`mutual_matches`), each pair once, sorted. Mutual pairs appear once; the rest are
+    the one-way matches of either side, so K lies between max(N, M) and N + M. With
+    low-inlier features the second direction adds inliers the first one misses
+    (docs/estimation.md, "Two-way matches")."""
+    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    fwd = _native.mutual_matches(a, b, False)
+    bwd = _native.mutual_matches(b, a, False)[:, ::-1]
+    return np.unique(np.concatenate([fwd, bwd]), axis=0).astype(np.int64, copy=False)
+
+
 def knn(
     points: Any, queries: Any, k: int = 1
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]:

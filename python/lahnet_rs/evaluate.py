@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from ._progress import progress_bar
-from ._validate import integer
-from .correspond import mutual_matches
+from ._validate import integer, positive_float
+from .correspond import mutual_matches, two_way_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
 from .rotation_search import (
@@ -42,6 +42,9 @@ from .rotation_search import (
 )
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
+# The estimator's correspondences: mutual nearest features, every sampled source point's
+# nearest target feature, or those and every target point's nearest source (two-way).
+ESTIMATE_ON = ("mutual", "all", "both")
 
 
 @dataclass
@@ -62,7 +65,8 @@ class EvalConfig:
     missing: str = "error"
     split: str | None = None  # dev-train | dev-val: the dev scene's fragments (devsplit.py)
     estimator: str = "ransac"  # ransac | sc2
-    estimate_on: str = "mutual"  # mutual | all: the correspondences the estimator gets
+    estimate_on: str = "mutual"  # mutual | all | both: the correspondences the estimator gets
+    compat_distance: float | None = None  # sc2's compatibility threshold (None: its default)
     # Test-time rotation search (rotation_search.py): yaw candidates of the source about the
     # camera's y axis; default 12 for lahnet indoors, 1 (off) for FPFH and KITTI.
     rotation_search: int | None = None
@@ -93,8 +97,12 @@ class EvalConfig:
         if not self.data_root:
             raise ValueError("data_root is required (or a dev split, which defaults it)")
         estimator(self.estimator)  # known name
-        if self.estimate_on not in ("mutual", "all"):
-            raise ValueError(f"estimate_on must be mutual or all, got {self.estimate_on!r}")
+        if self.estimate_on not in ESTIMATE_ON:
+            raise ValueError(f"estimate_on must be mutual, all or both, got {self.estimate_on!r}")
+        if self.compat_distance is not None:
+            if self.estimator != "sc2":
+                raise ValueError("compat_distance applies to the sc2 estimator only")
+            self.compat_distance = positive_float(self.compat_distance, "compat_distance")
         if self.method not in ("lahnet", "fpfh"):
             raise ValueError(f"method must be lahnet or fpfh, got {self.method!r}")
         i, n = self.shard
@@ -275,6 +283,19 @@ def residuals(sp: np.ndarray, tp: np.ndarray, corr: np.ndarray, t: np.ndarray) -
     return np.linalg.norm(moved - tp[corr[:, 1]], axis=1)
 
 
+def _sampled(corr: np.ndarray, si: np.ndarray, ti: np.ndarray) -> np.ndarray:
+    """Correspondences among the sampled points, as indices into the whole clouds."""
+    return np.stack([si[corr[:, 0]], ti[corr[:, 1]]], 1) if len(corr) else corr
+
+
+def _estimate(cfg: EvalConfig, sp: np.ndarray, tp: np.ndarray, corr: np.ndarray, seed: int) -> Any:
+    fn = estimator(cfg.estimator)
+    d = float(cfg.ransac_distance)
+    if fn is ransac:
+        return fn(sp, tp, corr, distance=d, max_iterations=cfg.ransac_iterations, seed=seed)
+    return fn(sp, tp, corr, distance=d, compat_distance=cfg.compat_distance)
+
+
 def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str, Any]:
     t0 = time.perf_counter()
     sp, sf, tp, tf = cached_features(cfg, pair, feats)
@@ -295,8 +316,7 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
         ti = rng.choice(len(tp), min(n, len(tp)), replace=False)
         res: dict[str, Any] = {}
         for mutual in (True, False):
-            corr = mutual_matches(sf[si], tf[ti], mutual=mutual)
-            corr = np.stack([si[corr[:, 0]], ti[corr[:, 1]]], 1) if len(corr) else corr
+            corr = _sampled(mutual_matches(sf[si], tf[ti], mutual=mutual), si, ti)
             d = residuals(sp, tp, corr, pair.transform)
             tag = "mutual" if mutual else "nonmutual"
             res[f"ir_{tag}"] = float((d < cfg.tau1).mean()) if len(d) else 0.0
@@ -306,13 +326,13 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
             if mutual:
                 if n == max(cfg.num_points):
                     res["residuals"] = d.astype(np.float32).tolist()
+        if cfg.estimate_on == "both":
+            est_corr = _sampled(two_way_matches(sf[si], tf[ti]), si, ti)
+            res["corr_both"] = len(est_corr)
         est = np.eye(4)
         res["est_inliers"], res["est_fitness"] = 0, 0.0
         if len(est_corr) >= 3:
-            fn = estimator(cfg.estimator)
-            kw = {"max_iterations": cfg.ransac_iterations, "seed": cfg.seed + pair.key}
-            d = float(cfg.ransac_distance)
-            r = fn(sp, tp, est_corr, distance=d, **(kw if fn is ransac else {}))
+            r = _estimate(cfg, sp, tp, est_corr, cfg.seed + pair.key)
             est = r.transform
             # What a user sees of the estimate, to calibrate Registration.reliable on.
             res["est_inliers"], res["est_fitness"] = int(r.inliers.sum()), float(r.fitness)
