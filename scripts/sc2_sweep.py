@@ -46,7 +46,12 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "cd05both": ("both", {"compat_distance": 0.05}),
     "top2": ("top2", {}),
     "both": ("both", {}),
+    "pick": ("pick", {}),
 }
+
+
+def _whole(c: np.ndarray, si: np.ndarray, ti: np.ndarray) -> np.ndarray:
+    return np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
 
 
 def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
@@ -78,6 +83,20 @@ def estimate(
             sp, tp, corr, distance=distance, max_iterations=50_000, seed=seed
         ).transform
     return lr.sc2(sp, tp, corr, distance=distance, **kw).transform
+
+
+def pick(sp, tp, c_all, c_mut, distance: float, seed: int) -> np.ndarray:
+    """sc2 on every nearest feature and RANSAC on the mutual ones; the transform with more
+    inliers (residual < distance) among every nearest feature."""
+    from lahnet_rs.evaluate import residuals
+
+    ts = lr.sc2(sp, tp, c_all, distance=distance).transform
+    if len(c_mut) < 3:
+        return ts
+    tr = lr.ransac(sp, tp, c_mut, distance=distance, max_iterations=50_000, seed=seed).transform
+    n_s = int((residuals(sp, tp, c_all, ts) < distance).sum())
+    n_r = int((residuals(sp, tp, c_all, tr) < distance).sum())
+    return tr if n_r > n_s else ts
 
 
 def main() -> None:
@@ -117,10 +136,14 @@ def main() -> None:
         ti = rng.choice(len(tp), min(n, len(tp)), replace=False)
         for v in names:
             mode, kw = VARIANTS[v]
-            c = correspondences(sf[si], tf[ti], mode)
-            c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
+            modes = ("all", "mutual") if mode == "pick" else (mode,)
+            cs = [_whole(correspondences(sf[si], tf[ti], m), si, ti) for m in modes]
+            d, seed = float(cfg.ransac_distance), cfg.seed + pair.key
             t0 = time.perf_counter()
-            t = estimate(sp, tp, c, kw, float(cfg.ransac_distance), cfg.seed + pair.key)
+            if mode == "pick":
+                t = pick(sp, tp, cs[0], cs[1], d, seed)
+            else:
+                t = estimate(sp, tp, cs[0], kw, d, seed)
             secs[v] += time.perf_counter() - t0
             ok[v].append(rmse_3dmatch(t, pair.transform, pair.info) <= 0.2)
     base = np.asarray(ok[names[0]])
