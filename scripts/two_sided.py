@@ -1,0 +1,91 @@
+"""Registers every dev pair both ways (source onto target, and target onto source, inverted)
+with `lr.register`'s defaults and prints how often each direction, either, and "keep the
+direction with more inliers" succeed (RMSE <= 0.2 m under gt.info, pairs with j - i > 1).
+
+    python3 scripts/two_sided.py --benchmark 3DLoMatch --split dev-val [--weights W]
+        [--shard I/N] [--jsonl OUT]
+
+Each pair's record goes to ``--jsonl`` (one JSON line); run shards in parallel and pass
+their files to ``--summarize F [F ...]`` to print the table (docs/evaluation.md,
+"Two-sided registration").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import lahnet_rs as lr
+from lahnet_rs.evaluate import EvalConfig, benchmark_pairs
+from lahnet_rs.metrics import rmse_3dmatch, rre
+from lahnet_rs.pipeline import resolve_model
+
+
+def both_ways(model: Any, pair: Any) -> dict[str, Any]:
+    src, tgt = pair.load()
+    f = lr.register(src, tgt, model=model)
+    b = lr.register(tgt, src, model=model)
+    tb = np.linalg.inv(b.transform)
+    return {
+        "key": pair.key,
+        "angle": rre(np.eye(4), pair.transform),
+        "ok_f": bool(rmse_3dmatch(f.transform, pair.transform, pair.info) <= 0.2),
+        "ok_b": bool(rmse_3dmatch(tb, pair.transform, pair.info) <= 0.2),
+        "n_f": f.num_inliers,
+        "n_b": b.num_inliers,
+        "shortcut_f": f.search_shortcut,
+        "agree_deg": rre(f.transform, tb),
+    }
+
+
+def summarize(records: list[dict[str, Any]]) -> str:
+    n = len(records)
+    fwd = sum(r["ok_f"] for r in records)
+    bwd = sum(r["ok_b"] for r in records)
+    either = sum(r["ok_f"] or r["ok_b"] for r in records)
+    keep = sum(r["ok_f"] if r["n_f"] >= r["n_b"] else r["ok_b"] for r in records)
+    return (
+        f"pairs={n} forward={fwd} backward={bwd} either={either} "
+        f"more_inliers={keep} forward_shortcuts={sum(r['shortcut_f'] for r in records)}"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--benchmark", default="3DLoMatch", choices=("3DMatch", "3DLoMatch"))
+    ap.add_argument("--split", default="dev-val", choices=("dev-train", "dev-val"))
+    ap.add_argument("--weights", default="default")
+    ap.add_argument("--shard", default="0/1", help="i/n: this process's share of the pairs")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--jsonl", help="append each pair's record here")
+    ap.add_argument("--summarize", nargs="+", help="only print the table of these record files")
+    args = ap.parse_args()
+    if args.summarize:
+        recs = [
+            json.loads(line) for f in args.summarize for line in Path(f).read_text().splitlines()
+        ]
+        print(summarize(recs))
+        return
+    lr.set_num_threads(args.threads)
+    i, n = (int(x) for x in args.shard.split("/"))
+    # Only the pair list is read: method="fpfh" keeps EvalConfig from resolving a model.
+    cfg = EvalConfig(benchmark=args.benchmark, split=args.split, method="fpfh", out="unused")
+    model = resolve_model(args.weights)
+    recs = []
+    for pair in benchmark_pairs(cfg):
+        if pair.key % n != i or pair.j - pair.i <= 1:
+            continue
+        rec = both_ways(model, pair)
+        recs.append(rec)
+        if args.jsonl:
+            with open(args.jsonl, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+    print(summarize(recs))
+
+
+if __name__ == "__main__":
+    main()
