@@ -1,6 +1,7 @@
-"""Registers every dev pair both ways (source onto target, and target onto source, inverted)
-with `lr.register`'s defaults and prints how often each direction, either, and "keep the
-direction with more inliers" succeed (RMSE <= 0.2 m under gt.info, pairs with j - i > 1).
+"""Registers every dev pair one-sided both ways (source onto target, and target onto source,
+inverted) and two-sided (`lr.register`'s default, which judges the two by their ICP fit),
+and prints how often each direction, either, "keep the direction with more inliers" and the
+two-sided default succeed (RMSE <= 0.2 m under gt.info, pairs with j - i > 1).
 
     python3 scripts/two_sided.py --benchmark 3DLoMatch --split dev-val [--weights W]
         [--shard I/N] [--jsonl OUT]
@@ -27,18 +28,23 @@ from lahnet_rs.pipeline import resolve_model
 
 def both_ways(model: Any, pair: Any) -> dict[str, Any]:
     src, tgt = pair.load()
-    f = lr.register(src, tgt, model=model)
-    b = lr.register(tgt, src, model=model)
+    f = lr.register(src, tgt, model=model, two_sided=False)
+    b = lr.register(tgt, src, model=model, two_sided=False)
     tb = np.linalg.inv(b.transform)
+    two = lr.register(src, tgt, model=model)
     return {
         "key": pair.key,
         "angle": rre(np.eye(4), pair.transform),
         "ok_f": bool(rmse_3dmatch(f.transform, pair.transform, pair.info) <= 0.2),
         "ok_b": bool(rmse_3dmatch(tb, pair.transform, pair.info) <= 0.2),
+        "ok_two_sided": bool(rmse_3dmatch(two.transform, pair.transform, pair.info) <= 0.2),
+        "reversed": two.reversed,
         "n_f": f.num_inliers,
         "n_b": b.num_inliers,
         "shortcut_f": f.search_shortcut,
         "agree_deg": rre(f.transform, tb),
+        "transform_f": f.transform.tolist(),
+        "transform_b": tb.tolist(),
     }
 
 
@@ -50,7 +56,9 @@ def summarize(records: list[dict[str, Any]]) -> str:
     keep = sum(r["ok_f"] if r["n_f"] >= r["n_b"] else r["ok_b"] for r in records)
     return (
         f"pairs={n} forward={fwd} backward={bwd} either={either} "
-        f"more_inliers={keep} forward_shortcuts={sum(r['shortcut_f'] for r in records)}"
+        f"more_inliers={keep} two_sided={sum(r.get('ok_two_sided', False) for r in records)} "
+        f"reversed={sum(r.get('reversed', False) for r in records)} "
+        f"forward_shortcuts={sum(r['shortcut_f'] for r in records)}"
     )
 
 

@@ -130,3 +130,58 @@ def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:
     t = np.asarray(out["transform"])
     np.testing.assert_allclose(moved, room @ t[:3, :3].T + t[:3, 3], atol=1e-4)
     assert main(["register", str(tmp_path / "a.ply"), str(tmp_path / "missing.ply")]) == 2
+    assert main([*args, "--one-sided", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["reversed"] is False
+
+
+def test_two_sided_judge_prefers_the_tighter_fit(real_pairs) -> None:
+    """The judge keeps the direction whose ICP-refined inliers fit tighter: the ground truth
+    beats a pose 30 degrees and 0.4 m off, whichever side holds it."""
+    from types import SimpleNamespace
+
+    from lahnet_rs.pipeline import two_sided_judge
+
+    p = real_pairs[0]
+    s, t = lr.voxel_downsample(p.source, 0.05), lr.voxel_downsample(p.target, 0.05)
+    off = np.eye(4)
+    c, sn = np.cos(np.pi / 6), np.sin(np.pi / 6)
+    off[:3, :3] = [[c, 0, sn], [0, 1, 0], [-sn, 0, c]]
+    off[:3, 3] = [0.4, 0.0, 0.0]
+    right, wrong = p.transform, off @ p.transform
+    as_reg = lambda m: SimpleNamespace(transform=m)  # noqa: E731 (the judge reads .transform)
+    inv = np.linalg.inv
+    assert not two_sided_judge(as_reg(right), s, t, as_reg(inv(wrong)), t, s, 0.1)
+    assert two_sided_judge(as_reg(wrong), s, t, as_reg(inv(right)), t, s, 0.1)
+    far = np.eye(4)
+    far[:3, 3] = 100.0  # no target point within reach: that side cannot win
+    assert not two_sided_judge(as_reg(right), s, t, as_reg(far), t, s, 0.1)
+    assert two_sided_judge(as_reg(far), s, t, as_reg(inv(right)), t, s, 0.1)
+
+
+def test_two_sided_register_reports_the_forward_sense(real_pairs, monkeypatch) -> None:
+    """When the backward run is kept, the registration still maps source onto target: its
+    transform, its estimator result and its correspondences (source, target) agree."""
+    import lahnet_rs.pipeline as pl
+
+    p = real_pairs[0]
+    one = lr.register(p.source, p.target, shortcut=False, two_sided=False)
+    assert not one.reversed and "two_sided" not in one.timings
+    monkeypatch.setattr(pl, "two_sided_judge", lambda *a: False)
+    kept = lr.register(p.source, p.target, shortcut=False)
+    np.testing.assert_array_equal(kept.transform, one.transform)
+    assert not kept.reversed and "two_sided" in kept.timings
+    monkeypatch.setattr(pl, "two_sided_judge", lambda *a: True)
+    back = lr.register(p.source, p.target, shortcut=False)
+    assert back.reversed and back.to_json()["reversed"] is True
+    assert rre(back.transform, p.transform) < 5 and rte(back.transform, p.transform) < 0.1
+    np.testing.assert_allclose(back.ransac.transform, back.transform)
+    src = back.source_points[back.correspondences[:, 0]]
+    tgt = back.target_points[back.correspondences[:, 1]]
+    tr = back.transform
+    resid = np.linalg.norm(src @ tr[:3, :3].T + tr[:3, 3] - tgt, axis=1)
+    assert back.num_inliers > 50 and (resid[back.ransac.inliers] < 0.1 + 1e-4).all()
+    # the source samples come from the source cloud
+    d, _ = lr.knn(lr.voxel_downsample(p.source, 0.0125), back.source_points[:200], 1)
+    assert d.max() < 0.05
+    with pytest.raises(TypeError, match="two_sided"):
+        lr.register(p.source, p.target, two_sided="yes")

@@ -164,6 +164,7 @@ def register_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         estimator=args.estimator,
         mutual=args.mutual,
+        two_sided=not args.one_sided,
         up_axis="xyz".index(args.up_axis),
         **_search_options(args),
     )
@@ -199,6 +200,8 @@ def register_command(args: argparse.Namespace) -> int:
         f"fitness {reg.fitness:.4f}, inlier RMSE {reg.inlier_rmse:.4f} m, "
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}"
     )
+    if reg.reversed:
+        print("two-sided: kept the target registered onto the source (it fits tighter)")
     if reg.search_shortcut:
         print(
             f"rotation search: not needed, the unturned source agreed "
@@ -430,6 +433,12 @@ def _parser() -> argparse.ArgumentParser:
         "--mutual",
         action="store_true",
         help="estimate on mutual nearest features only (default: every nearest feature)",
+    )
+    p.add_argument(
+        "--one-sided",
+        action="store_true",
+        help="do not also register the target onto the source when the search was needed "
+        "(by default the direction that fits tighter after ICP is kept)",
     )
     _search_args(
         p,

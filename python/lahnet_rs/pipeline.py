@@ -92,6 +92,9 @@ class Registration:
     search_scores: list[int] = field(default_factory=list)
     # the unturned source agreed and no candidate was described (search_scores: its score)
     search_shortcut: bool = False
+    # two-sided: the estimate came from registering the target onto the source (inverted;
+    # the search fields are that run's)
+    reversed: bool = False
 
     @property
     def fitness(self) -> float:
@@ -145,6 +148,7 @@ class Registration:
             "search_yaw_deg": self.search_yaw,
             "search_scores": self.search_scores,
             "search_shortcut": self.search_shortcut,
+            "reversed": self.reversed,
             "timings_s": self.timings,
         }
 
@@ -280,6 +284,7 @@ def register(
     level: bool = True,
     search_scorer: str = DEFAULT_SCORER,
     shortcut: bool = True,
+    two_sided: bool = True,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -300,57 +305,141 @@ def register(
     (:mod:`lahnet_rs.up`) instead of the fixed axis; ``search_scorer`` is what the search's
     full scores count (``"sc2"``: sc2 inliers among every nearest feature; ``"ransac"``);
     with ``shortcut`` an unturned source that already agrees well (40 % of its matches are
-    sc2 inliers) is kept without the search.
+    sc2 inliers) is kept without the search. With ``two_sided``, a pair that needed the
+    search (no shortcut) is also registered the other way, target onto source, and the
+    direction whose estimate fits tighter after ICP (:func:`two_sided_judge`) is kept
+    (``Registration.reversed``; docs/evaluation.md, "Two-sided registration").
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
+    if not isinstance(two_sided, bool):
+        raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
-    t0 = time.perf_counter()
-    r = search(
-        net,
-        src,
-        tgt,
-        voxel_size=size,
-        steps=rotation_search,
-        seed=seed,
-        axis=up_axis,
-        device=device,
-        reorient=reorient,
-        level=level,
-        scorer=search_scorer,
-        shortcut=shortcut,
+    one = _OneWay(
+        net, size, n, mutual, ransac, device, seed, estimator, rotation_search, up_axis,
+        reorient, level, search_scorer, shortcut,
+    )  # fmt: skip
+    reg, sv, tv = one(src, tgt)
+    if two_sided and not reg.search_shortcut:
+        t0 = time.perf_counter()
+        back, bsv, btv = one(tgt, src)
+        if two_sided_judge(reg, sv, tv, back, bsv, btv, 2 * size):
+            reg = _reverse(back)
+        reg.timings["two_sided"] = time.perf_counter() - t0
+    if refine:
+        kw = {"max_distance": 2 * size, **(refine if isinstance(refine, dict) else {})}
+        t0 = time.perf_counter()
+        refined = icp(sv, tv, reg.transform, **kw)
+        reg.timings["icp"] = time.perf_counter() - t0
+        reg = replace(reg, transform=refined.transform, icp=refined)
+    reg.timings["total"] = time.perf_counter() - t_all
+    return reg
+
+
+@dataclass(frozen=True)
+class _OneWay:
+    """One direction of :func:`register`: search, match, estimate (no ICP); called with
+    ``(source, target)`` it returns the registration and the two voxelised clouds."""
+
+    net: Any
+    size: float
+    num_points: int
+    mutual: bool
+    ransac: dict[str, Any] | None
+    device: Any
+    seed: int
+    estimator: str
+    rotation_search: int
+    up_axis: int
+    reorient: int
+    level: bool
+    search_scorer: str
+    shortcut: bool
+
+    def __call__(
+        self, src: npt.NDArray[np.float32], tgt: npt.NDArray[np.float32]
+    ) -> tuple[Registration, npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        t0 = time.perf_counter()
+        r = search(
+            self.net,
+            src,
+            tgt,
+            voxel_size=self.size,
+            steps=self.rotation_search,
+            seed=self.seed,
+            axis=self.up_axis,
+            device=self.device,
+            reorient=self.reorient,
+            level=self.level,
+            scorer=self.search_scorer,
+            shortcut=self.shortcut,
+        )
+        sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
+        steps = len(r.scores)
+        yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
+        if r.shortcut:
+            yaw, scores = None, r.scores
+        found = {"search_yaw": yaw, "search_scores": scores, "search_shortcut": r.shortcut}
+        t_feat = time.perf_counter() - t0
+        reused = _search_estimate(r, self.estimator, self.mutual, self.num_points, self.ransac)
+        if reused is not None:  # the search already ran register's estimator on these matches
+            reg = _registration(*reused, {}, 2 * self.size, False, sv, tv)
+            return replace(reg, timings={"features": t_feat, **reg.timings}, **found), sv, tv
+        rng = np.random.default_rng(self.seed)
+        si = np.sort(rng.choice(len(sv), min(self.num_points, len(sv)), replace=False))
+        ti = np.sort(rng.choice(len(tv), min(self.num_points, len(tv)), replace=False))
+        t0 = time.perf_counter()
+        pairs = mutual_matches(sf[si], tf[ti], mutual=self.mutual)
+        t_match = time.perf_counter() - t0
+        opts = {
+            "distance": 2 * self.size,
+            "seed": self.seed,
+            "estimator": self.estimator,
+            **(self.ransac or {}),
+        }
+        reg = estimate(sv[si], tv[ti], pairs, **opts)
+        timings = {"features": t_feat, "matching": t_match, **reg.timings}
+        matching = "mutual" if self.mutual else "all"
+        return replace(reg, timings=timings, matching=matching, **found), sv, tv
+
+
+def two_sided_judge(
+    fwd: Registration,
+    sv: npt.NDArray[np.float32],
+    tv: npt.NDArray[np.float32],
+    back: Registration,
+    bsv: npt.NDArray[np.float32],
+    btv: npt.NDArray[np.float32],
+    distance: float,
+) -> bool:
+    """True when the backward registration (target onto source) should replace the forward
+    one: after point-to-point ICP (``max_distance = distance``) from each estimate on its
+    own voxelised clouds, its inliers fit tighter (lower RMSE). Chosen on low-overlap pairs
+    of an unseen scene, where the estimators' inlier counts did not tell the two apart
+    (docs/evaluation.md)."""
+    a = icp(sv, tv, fwd.transform, max_distance=distance)
+    b = icp(bsv, btv, back.transform, max_distance=distance)
+    if b.fitness == 0.0:
+        return False
+    return a.fitness == 0.0 or b.inlier_rmse < a.inlier_rmse
+
+
+def _reverse(back: Registration) -> Registration:
+    """A target-onto-source registration as the source-onto-target one."""
+    res = replace(back.ransac, transform=np.linalg.inv(back.ransac.transform))
+    return replace(
+        back,
+        transform=np.linalg.inv(back.transform),
+        correspondences=np.ascontiguousarray(back.correspondences[:, ::-1]),
+        source_points=back.target_points,
+        target_points=back.source_points,
+        ransac=res,
+        icp=None,
+        reversed=True,
     )
-    sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
-    steps = len(r.scores)
-    yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
-    if r.shortcut:
-        yaw, scores = None, r.scores
-    found = {"search_yaw": yaw, "search_scores": scores, "search_shortcut": r.shortcut}
-    t_feat = time.perf_counter() - t0
-    reused = _search_estimate(r, estimator, mutual, n, ransac)
-    if reused is not None:  # the search already ran register's estimator on these matches
-        reg = _registration(*reused, {}, 2 * size, refine, sv, tv)
-        timings = {"features": t_feat, **reg.timings, "total": time.perf_counter() - t_all}
-        return replace(reg, timings=timings, **found)
-    rng = np.random.default_rng(seed)
-    si = np.sort(rng.choice(len(sv), min(n, len(sv)), replace=False))
-    ti = np.sort(rng.choice(len(tv), min(n, len(tv)), replace=False))
-    t0 = time.perf_counter()
-    pairs = mutual_matches(sf[si], tf[ti], mutual=mutual)
-    t_match = time.perf_counter() - t0
-    opts = {"distance": 2 * size, "seed": seed, "estimator": estimator, **(ransac or {})}
-    reg = estimate(sv[si], tv[ti], pairs, refine=refine, icp_source=sv, icp_target=tv, **opts)
-    timings = {
-        "features": t_feat,
-        "matching": t_match,
-        **reg.timings,
-        "total": time.perf_counter() - t_all,
-    }
-    matching = "mutual" if mutual else "all"
-    return replace(reg, timings=timings, matching=matching, **found)
 
 
 def _search_estimate(
