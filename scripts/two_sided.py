@@ -8,7 +8,10 @@ two-sided default succeed (RMSE <= 0.2 m under gt.info, pairs with j - i > 1).
 
 Each pair's record goes to ``--jsonl`` (one JSON line); run shards in parallel and pass
 their files to ``--summarize F [F ...]`` to print the table (docs/evaluation.md,
-"Two-sided registration").
+"Two-sided registration"). ``--judges F [F ...]`` (with the same --benchmark / --split)
+scores other rules for picking a direction on the records' two transforms: more inliers,
+the share of source points within 10 cm after the estimate, ICP fitness, ICP inlier RMSE
+(``pipeline.two_sided_judge``'s rule).
 """
 
 from __future__ import annotations
@@ -62,6 +65,31 @@ def summarize(records: list[dict[str, Any]]) -> str:
     )
 
 
+def judges(cfg: EvalConfig, records: list[dict[str, Any]]) -> str:
+    """Successes of each direction-picking rule (True: keep the forward one)."""
+    pairs = {p.key: p for p in benchmark_pairs(cfg)}
+    rows = []
+    for r in records:
+        src, tgt = pairs[r["key"]].load()
+        s, t = lr.voxel_downsample(src, 0.05), lr.voxel_downsample(tgt, 0.05)
+        row = dict(r)
+        for side in "fb":
+            m = np.asarray(r["transform_" + side])
+            d, _ = lr.knn(t, (s @ m[:3, :3].T + m[:3, 3]).astype(np.float32), 1)
+            row["near_" + side] = float((d[:, 0] < 0.1).mean())
+            fit = lr.icp(s, t, m, max_distance=0.1)
+            row["icp_" + side], row["rmse_" + side] = fit.fitness, fit.inlier_rmse
+        rows.append(row)
+    rules = {
+        "more_inliers": lambda r: r["n_f"] >= r["n_b"],
+        "near_share": lambda r: r["near_f"] >= r["near_b"],
+        "icp_fitness": lambda r: r["icp_f"] >= r["icp_b"],
+        "icp_rmse": lambda r: r["rmse_f"] <= r["rmse_b"],
+    }
+    got = {k: sum(r["ok_f"] if rule(r) else r["ok_b"] for r in rows) for k, rule in rules.items()}
+    return f"pairs={len(rows)} " + " ".join(f"{k}={v}" for k, v in got.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--benchmark", default="3DLoMatch", choices=("3DMatch", "3DLoMatch"))
@@ -71,17 +99,21 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--jsonl", help="append each pair's record here")
     ap.add_argument("--summarize", nargs="+", help="only print the table of these record files")
+    ap.add_argument("--judges", nargs="+", help="only score direction-picking rules on these")
     args = ap.parse_args()
+    files = args.summarize or args.judges or []
+    recs = [json.loads(line) for f in files for line in Path(f).read_text().splitlines()]
+    # Only the pair list is read: method="fpfh" keeps EvalConfig from resolving a model.
+    cfg = EvalConfig(benchmark=args.benchmark, split=args.split, method="fpfh", out="unused")
     if args.summarize:
-        recs = [
-            json.loads(line) for f in args.summarize for line in Path(f).read_text().splitlines()
-        ]
         print(summarize(recs))
+        return
+    if args.judges:
+        lr.set_num_threads(args.threads)
+        print(judges(cfg, recs))
         return
     lr.set_num_threads(args.threads)
     i, n = (int(x) for x in args.shard.split("/"))
-    # Only the pair list is read: method="fpfh" keeps EvalConfig from resolving a model.
-    cfg = EvalConfig(benchmark=args.benchmark, split=args.split, method="fpfh", out="unused")
     model = resolve_model(args.weights)
     recs = []
     for pair in benchmark_pairs(cfg):
