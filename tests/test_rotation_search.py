@@ -162,21 +162,24 @@ def test_register_answers_with_the_searchs_own_sc2_estimate(real_pair):
     """With register's defaults (sc2 on every nearest feature of 5000 voxels, what the
     search scores with) the kept candidate's estimate is the answer, without matching
     again; its correspondences index the returned points in the source's own frame.
-    Anything else register is asked for is estimated anew."""
+    Anything else register is asked for is estimated anew. (One-sided: the two-sided
+    default adds the reverse direction's run, tested in test_pipeline.py.)"""
     p = real_pair
     turn = np.eye(4)
     turn[:3, :3] = yaw_rotations(12)[5]
     src = (p.source @ turn[:3, :3].T).astype(np.float32)
     truth = p.transform @ np.linalg.inv(turn)
-    reg = lr.register(src, p.target)
+    reg = lr.register(src, p.target, two_sided=False)
     assert set(reg.timings) == {"features", "total"}
     assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
     c = reg.correspondences
     moved = reg.source_points[c[:, 0]] @ reg.transform[:3, :3].T + reg.transform[:3, 3]
     near = np.linalg.norm(moved - reg.target_points[c[:, 1]], axis=1) < 0.1
     assert reg.num_inliers > 100 and np.mean(near == reg.ransac.inliers) > 0.99
-    again = lr.register(src, p.target, ransac={"distance": 0.1})
+    again = lr.register(src, p.target, ransac={"distance": 0.1}, two_sided=False)
     assert "matching" in again.timings and rre(again.transform, reg.transform) < 2
+    both = lr.register(src, p.target)  # the default: this turned pair needs the search
+    assert "two_sided" in both.timings and rre(both.transform, truth) < 5
 
 
 def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monkeypatch):
