@@ -122,8 +122,8 @@ def test_the_shortcut_keeps_an_unturned_source_that_already_agrees(real_pair):
     s = plain.scored
     assert s.count >= rs.SHORTCUT_RATIO * len(s.correspondences) and s.count == plain.scores[0]
     assert rre(_homog(s.transform[:3, :3]), p.transform) < 5
-    quick = search(model, p.source, p.target, voxel_size=0.05)  # then one re-orientation
-    assert quick.shortcut and quick.scores == plain.scores and len(quick.reorient_scores) == 1
+    quick = search(model, p.source, p.target, voxel_size=0.05)  # no re-orientation after it
+    assert quick.shortcut and quick.scores == plain.scores and quick.reorient_scores == [[]]
     est = _homog(quick.scored.transform[:3, :3] @ quick.rotation)  # source -> target
     assert rre(est, p.transform) < 5
     full = search(model, p.source, p.target, voxel_size=0.05, shortcut=False)

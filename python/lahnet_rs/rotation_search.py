@@ -368,7 +368,8 @@ def search(
     With ``shortcut`` (and the sc2 scorer) the unturned source is described and scored
     first; when at least ``SHORTCUT_RATIO`` of its matches are inliers (and at least
     ``CONFIDENT_INLIERS``), it takes the place of the yaw search's winner: no yaw candidate
-    is described, and the ``reorient`` rounds start from it. Otherwise the search runs,
+    is described, nor is it re-oriented (that round cost half of ``register``'s time for
+    the same dev-val recall; docs/evaluation.md, "Shortcut"). Otherwise the search runs,
     reusing that description of the target."""
     from ._validate import as_device
     from .model import extract_features
@@ -387,11 +388,8 @@ def search(
     described = None
     if shortcut and scorer == "sc2":
         track, agrees, tp, tf = _shortcut(model, src, tgt, voxel_size, ti, num_points, d, seed)
-        if agrees:  # kept as it is, then re-oriented as a search's winner is
-            first = track.scored.count
-            again = _Again(model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer)
-            kept = again.reorient([track], rounds)
-            return _result(kept, [track], tp, [first], shortcut=True)
+        if agrees:  # kept as it is: re-orienting it halves register's speed for +1 IR point
+            return _result(track, [track], tp, [track.scored.count], shortcut=True)
         described = (tp, tf)
     ups = None
     if level:
