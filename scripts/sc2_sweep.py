@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 import lahnet_rs as lr
-from lahnet_rs.evaluate import EvalConfig, benchmark_pairs
+from lahnet_rs.evaluate import EvalConfig, _sampled, benchmark_pairs
 from lahnet_rs.metrics import rmse_3dmatch
 
 # name -> (correspondence mode, sc2 keyword overrides); distances in metres at 5 cm voxels.
@@ -48,10 +48,6 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "both": ("both", {}),
     "pick": ("pick", {}),
 }
-
-
-def _whole(c: np.ndarray, si: np.ndarray, ti: np.ndarray) -> np.ndarray:
-    return np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
 
 
 def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
@@ -137,7 +133,7 @@ def main() -> None:
         for v in names:
             mode, kw = VARIANTS[v]
             modes = ("all", "mutual") if mode == "pick" else (mode,)
-            cs = [_whole(correspondences(sf[si], tf[ti], m), si, ti) for m in modes]
+            cs = [_sampled(correspondences(sf[si], tf[ti], m), si, ti) for m in modes]
             d, seed = float(cfg.ransac_distance), cfg.seed + pair.key
             t0 = time.perf_counter()
             if mode == "pick":

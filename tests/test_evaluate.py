@@ -34,6 +34,16 @@ def setup(tmp_path_factory, tiny_model) -> tuple[Path, Path]:
     return root / "bench", root / "tiny"
 
 
+def _cached_sample(out: Path, key: int, n: int = 800) -> tuple[np.ndarray, ...]:
+    """A pair's cached features and the runner's samples of them: (sp, sf, tp, tf, si, ti)."""
+    z = np.load(out / "features" / f"{key}.npz")
+    sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
+    rng = np.random.default_rng([0, key, n])
+    si = rng.choice(len(sp), min(n, len(sp)), replace=False)
+    ti = rng.choice(len(tp), min(n, len(tp)), replace=False)
+    return sp, sf, tp, tf, si, ti
+
+
 def cfg(bench: Path, weights: Path, out: Path, **kw) -> EvalConfig:
     return EvalConfig(
         data_root=str(bench),
@@ -105,11 +115,7 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
     for f in sorted((out / "pairs").glob("*.json")):
         row = json.loads(f.read_text())
         x = row["n"]["800"]
-        z = np.load(out / "features" / f"{row['key']}.npz")
-        sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
-        rng = np.random.default_rng([0, row["key"], 800])
-        si = rng.choice(len(sp), min(800, len(sp)), replace=False)
-        ti = rng.choice(len(tp), min(800, len(tp)), replace=False)
+        sp, sf, tp, tf, si, ti = _cached_sample(out, row["key"])
         c = lr.mutual_matches(sf[si], tf[ti], mutual=False)
         c = np.stack([si[c[:, 0]], ti[c[:, 1]]], 1)
         r = lr.sc2(sp, tp, c, distance=0.16)
@@ -157,11 +163,7 @@ def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -
     for f in sorted((out / "pairs").glob("*.json")):
         row = json.loads(f.read_text())
         x = row["n"]["800"]
-        z = np.load(out / "features" / f"{row['key']}.npz")
-        sp, sf, tp, tf = z["sp"], z["sf"], z["tp"], z["tf"]
-        rng = np.random.default_rng([0, row["key"], 800])
-        si = rng.choice(len(sp), min(800, len(sp)), replace=False)
-        ti = rng.choice(len(tp), min(800, len(tp)), replace=False)
+        sp, sf, tp, tf, si, ti = _cached_sample(out, row["key"])
         m = lr.two_way_matches(sf[si], tf[ti])
         m = np.stack([si[m[:, 0]], ti[m[:, 1]]], 1)
         r = lr.sc2(sp, tp, m, distance=0.16, compat_distance=0.08)

@@ -319,9 +319,21 @@ def register(
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
     one = _OneWay(
-        net, size, n, mutual, ransac, device, seed, estimator, rotation_search, up_axis,
-        reorient, level, search_scorer, shortcut,
-    )  # fmt: skip
+        net=net,
+        size=size,
+        num_points=n,
+        mutual=mutual,
+        ransac=ransac,
+        device=device,
+        seed=seed,
+        estimator=estimator,
+        rotation_search=rotation_search,
+        up_axis=up_axis,
+        reorient=reorient,
+        level=level,
+        search_scorer=search_scorer,
+        shortcut=shortcut,
+    )
     reg, sv, tv = one(src, tgt)
     if two_sided and not reg.search_shortcut:
         t0 = time.perf_counter()
