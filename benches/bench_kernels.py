@@ -22,12 +22,10 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 import lahnet_rs as lr
 import lahnet_rs.model.sparse as sparse
-import lahnet_rs.train as trm
 from lahnet_rs.data import synth_indoor
 from lahnet_rs.data.collate import collate_pairs
 from lahnet_rs.train import TrainConfig, Trainer
@@ -52,25 +50,28 @@ class Timed:
         self.pairs[id(m)] = int(ptr[-1])
         return m
 
-    def _add(self, key: tuple, dt: float, macs: int) -> None:
-        r = self.rows[key]
-        r[0] += dt
+    def _timed(self, kind: str, ci: int, co: int, x: Any, cmap: Any, call: Any, rows: Any) -> Any:
+        """Runs ``call`` and books its time and multiply-adds under its kernel class;
+        ``rows``: its output rows, or None to read them from its result."""
+        t = time.perf_counter()
+        out = call()
+        r = self.rows[(kind, ci, co, x.shape[0], out.shape[0] if rows is None else rows)]
+        r[0] += time.perf_counter() - t
         r[1] += 1
-        r[2] += macs
+        r[2] += self.pairs[id(cmap)] * ci * co
+        return out
 
     def conv_apply(self, x: Any, w: Any, cmap: Any, by_input: bool = False) -> Any:
-        t = time.perf_counter()
-        out = self.native.conv_apply(x, w, cmap, by_input=by_input)
-        key = ("apply", w.shape[1], w.shape[2], x.shape[0], out.shape[0])
-        self._add(key, time.perf_counter() - t, self.pairs[id(cmap)] * w.shape[1] * w.shape[2])
-        return out
+        def call() -> Any:
+            return self.native.conv_apply(x, w, cmap, by_input=by_input)
+
+        return self._timed("apply", w.shape[1], w.shape[2], x, cmap, call, None)
 
     def conv_weight_grad(self, x: Any, g: Any, cmap: Any, transposed: bool = False) -> Any:
-        t = time.perf_counter()
-        out = self.native.conv_weight_grad(x, g, cmap, transposed=transposed)
-        key = ("wgrad", x.shape[1], g.shape[1], x.shape[0], g.shape[0])
-        self._add(key, time.perf_counter() - t, self.pairs[id(cmap)] * x.shape[1] * g.shape[1])
-        return out
+        def call() -> Any:
+            return self.native.conv_weight_grad(x, g, cmap, transposed=transposed)
+
+        return self._timed("wgrad", x.shape[1], g.shape[1], x, cmap, call, g.shape[0])
 
 
 def dense_rate(rows: int, c_in: int, c_out: int, repeats: int = 5) -> float:
@@ -86,27 +87,9 @@ def dense_rate(rows: int, c_in: int, c_out: int, repeats: int = 5) -> float:
 
 
 def step(tr: Trainer, ds: Any, k: int) -> float:
-    """One training step on items 2k, 2k+1; its wall time."""
-    cfg = tr.cfg
+    """One training step of the trainer's own (items 2k, 2k+1); its wall time."""
     t = time.perf_counter()
-    samples = collate_pairs([ds[2 * k], ds[2 * k + 1]])
-    tr.opt.zero_grad(set_to_none=True)
-    fp, fq = tr.net([s.source_plan for s in samples], [s.target_plan for s in samples], [1, 2])
-    terms = [
-        trm.hardest_contrastive(
-            fp[i],
-            fq[i],
-            s.positives,
-            np.random.default_rng(i),
-            num_pos=cfg.num_pos,
-            num_neg=cfg.num_neg,
-            pos_margin=cfg.pos_margin,
-            neg_margin=cfg.neg_margin,
-        )
-        for i, s in enumerate(samples)
-    ]
-    torch.stack([x.loss for x in terms]).mean().backward()
-    tr.opt.step()
+    tr.step(collate_pairs([ds[2 * k], ds[2 * k + 1]]), 0, k)
     return time.perf_counter() - t
 
 
