@@ -9,7 +9,7 @@ datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, `
 import importlib
 from typing import Any
 
-from . import gtlog, metrics, up
+from . import freespace, gtlog, metrics, up
 from ._native import LahnetError, __version__
 from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs, two_way_matches
 from .geometry import (
@@ -43,6 +43,7 @@ __all__ = [
     "data",
     "estimate",
     "extract_features",
+    "freespace",
     "geometry_plan",
     "get_num_threads",
     "gtlog",

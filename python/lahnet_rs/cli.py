@@ -336,12 +336,15 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "level": args.level == "estimate",
         "search_scorer": args.search_scorer,
         "shortcut": not args.no_shortcut,
+        "free_space": args.free_space,
     }
 
 
-def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> None:
-    """--rotation-search (its default and help differ by command), --reorient, --level and
-    --search-scorer."""
+def _search_args(
+    p: argparse.ArgumentParser, default: int | None, help: str, free_space: bool
+) -> None:
+    """--rotation-search (its default and help differ by command), --reorient, --level,
+    --search-scorer, --no-shortcut and --free-space (its default differs by command)."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
     p.add_argument(
         "--reorient",
@@ -369,6 +372,14 @@ def _search_args(p: argparse.ArgumentParser, default: int | None, help: str) -> 
         action="store_true",
         help="always run the rotation search (by default an unturned source whose matches "
         "are 40%% sc2 inliers is kept without it)",
+    )
+    p.add_argument(
+        "--free-space",
+        action=argparse.BooleanOptionalAction,
+        default=free_space,
+        help="both clouds are in their sensors' frames (sensor at the origin, as 3DMatch "
+        "fragments and KITTI scans): keep the search candidate that puts the fewest points in "
+        "the space the other sensor saw empty, among those with half the best one's inliers",
     )
 
 
@@ -445,6 +456,7 @@ def _parser() -> argparse.ArgumentParser:
         DEFAULT_ROTATION_SEARCH,
         "describe the source under this many yaw rotations about --up-axis and keep "
         "the candidate whose matches agree best (1: off)",
+        free_space=False,  # a user's clouds may be in any frame
     )
     p.add_argument(
         "--up-axis",
@@ -513,6 +525,7 @@ def _parser() -> argparse.ArgumentParser:
         None,
         "yaw candidates of the source about the camera's y axis (1: off); default: "
         f"{DEFAULT_ROTATION_SEARCH} for lahnet indoors, 1 for FPFH and KITTI",
+        free_space=True,  # the benchmarks' fragments and scans are in their sensors' frames
     )
     p.add_argument("--max-pairs", type=int, default=0)
     p.add_argument("--device")

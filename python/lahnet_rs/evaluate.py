@@ -74,6 +74,9 @@ class EvalConfig:
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
     search_scorer: str = DEFAULT_SCORER  # what the search's full scores count
     shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
+    # the search keeps the candidate that leaves the most free space empty (freespace.py):
+    # 3DMatch fragments and KITTI scans are in their sensors' frames
+    free_space: bool = True
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -126,6 +129,8 @@ class EvalConfig:
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         check_options(self.level, self.search_scorer, "search_scorer", self.shortcut)
+        if not isinstance(self.free_space, bool):
+            raise TypeError(f"free_space must be a bool, got {type(self.free_space).__name__}")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -258,6 +263,7 @@ class Features:
             level=self.cfg.level,
             scorer=self.cfg.search_scorer,
             shortcut=self.cfg.shortcut,
+            free_space=self.cfg.free_space,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

@@ -95,6 +95,8 @@ class Registration:
     # two-sided: the estimate came from registering the target onto the source (inverted;
     # the search fields are that run's)
     reversed: bool = False
+    # free_space: the kept estimate's free-space violations (None when not checked)
+    search_violations: int | None = None
 
     @property
     def fitness(self) -> float:
@@ -149,6 +151,7 @@ class Registration:
             "search_scores": self.search_scores,
             "search_shortcut": self.search_shortcut,
             "reversed": self.reversed,
+            "search_violations": self.search_violations,
             "timings_s": self.timings,
         }
 
@@ -285,6 +288,7 @@ def register(
     search_scorer: str = DEFAULT_SCORER,
     shortcut: bool = True,
     two_sided: bool = True,
+    free_space: bool = False,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -309,12 +313,18 @@ def register(
     search (no shortcut) is also registered the other way, target onto source, and the
     direction whose estimate fits tighter after ICP (:func:`two_sided_judge`) is kept
     (``Registration.reversed``; docs/evaluation.md, "Two-sided registration").
+    ``free_space=True`` says both clouds are in their sensors' frames (sensor at the origin,
+    as 3DMatch fragments and raw scans): the search then keeps, of its candidates with at
+    least half the best one's inliers, the one that puts the fewest points in the space
+    the other sensor saw empty, and two-sided registration picks its direction the same way
+    (:mod:`lahnet_rs.freespace`; docs/evaluation.md, "Free space").
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
-    if not isinstance(two_sided, bool):
-        raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
+    for name, flag in (("two_sided", two_sided), ("free_space", free_space)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"{name} must be True or False, got {flag!r}")
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
@@ -333,12 +343,17 @@ def register(
         level=level,
         search_scorer=search_scorer,
         shortcut=shortcut,
+        free_space=free_space,
     )
     reg, sv, tv = one(src, tgt)
     if two_sided and not reg.search_shortcut:
         t0 = time.perf_counter()
         back, bsv, btv = one(tgt, src)
-        if two_sided_judge(reg, sv, tv, back, bsv, btv, 2 * size):
+        if (
+            free_space_judge(reg, back)
+            if free_space
+            else two_sided_judge(reg, sv, tv, back, bsv, btv, 2 * size)
+        ):
             reg = _reverse(back)
         reg.timings["two_sided"] = time.perf_counter() - t0
     if refine:
@@ -370,6 +385,7 @@ class _OneWay:
     level: bool
     search_scorer: str
     shortcut: bool
+    free_space: bool = False
 
     def __call__(
         self, src: npt.NDArray[np.float32], tgt: npt.NDArray[np.float32]
@@ -388,13 +404,19 @@ class _OneWay:
             level=self.level,
             scorer=self.search_scorer,
             shortcut=self.shortcut,
+            free_space=self.free_space,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
         steps = len(r.scores)
         yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
         if r.shortcut:
             yaw, scores = None, r.scores
-        found = {"search_yaw": yaw, "search_scores": scores, "search_shortcut": r.shortcut}
+        found = {
+            "search_yaw": yaw,
+            "search_scores": scores,
+            "search_shortcut": r.shortcut,
+            "search_violations": r.violations,
+        }
         t_feat = time.perf_counter() - t0
         reused = _search_estimate(r, self.estimator, self.mutual, self.num_points, self.ransac)
         if reused is not None:  # the search already ran register's estimator on these matches
@@ -437,6 +459,23 @@ def two_sided_judge(
     if b.fitness == 0.0:
         return False
     return a.fitness == 0.0 or b.inlier_rmse < a.inlier_rmse
+
+
+def free_space_judge(fwd: Registration, back: Registration) -> bool:
+    """True when the backward registration should replace the forward one under
+    ``free_space``: both have at least ``FREE_SPACE_SHARE`` of the larger inlier count and
+    the backward one has fewer free-space violations, or the forward one falls short of that
+    share. The violations are counted both ways, so the two directions compare directly."""
+    from .rotation_search import FREE_SPACE_SHARE
+
+    nf, nb = fwd.num_inliers, back.num_inliers
+    vf, vb = fwd.search_violations, back.search_violations
+    most = max(nf, nb)
+    if nb < FREE_SPACE_SHARE * most or vb is None:
+        return False
+    if nf < FREE_SPACE_SHARE * most or vf is None:
+        return True
+    return vb < vf
 
 
 def _reverse(back: Registration) -> Registration:

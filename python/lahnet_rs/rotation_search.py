@@ -72,6 +72,10 @@ SCORERS = ("sc2", "ransac")
 #: wrong estimates reached 0.26 at most (docs/evaluation.md, "Shortcut").
 SHORTCUT_RATIO = 0.4
 
+#: With ``free_space``: the candidates in the running have at least this share of the best
+#: candidate's inliers; the one of them with the fewest free-space violations is kept.
+FREE_SPACE_SHARE = 0.5
+
 
 def check_options(
     level: Any, scorer: Any, scorer_name: str = "scorer", shortcut: Any = True
@@ -116,7 +120,8 @@ class SearchResult:
     ``scored``: the kept copy's :class:`Scored` (its estimate maps ``rotation`` applied to
     the source onto the target); ``shortcut``: the unturned source agreed well enough that
     no yaw candidate was described (then ``scores`` holds its score alone and
-    ``reorient_scores`` its re-orientations')."""
+    ``reorient_scores`` its re-orientations'); ``violations``: with ``free_space``, the kept
+    estimate's free-space violations (:func:`lahnet_rs.freespace.violations`)."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -130,6 +135,7 @@ class SearchResult:
     ups: tuple[Up, Up] | None = None
     scored: Scored | None = None
     shortcut: bool = False
+    violations: int | None = None
 
 
 def _features(
@@ -343,6 +349,7 @@ def search(
     level: bool = True,
     scorer: str = DEFAULT_SCORER,
     shortcut: bool = True,
+    free_space: bool = False,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -378,6 +385,8 @@ def search(
     if device is not None:
         model = model.to(as_device(device))
     check_options(level, scorer, shortcut=shortcut)
+    if not isinstance(free_space, bool):
+        raise TypeError(f"free_space must be a bool, got {type(free_space).__name__}")
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -417,7 +426,40 @@ def search(
     tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
     again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer)
     kept = again.reorient(tracks, rounds)
-    return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups)
+    if not free_space:
+        return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups)
+    pool = tracks + [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in full]
+    kept, fewest = _least_free_space(pool, src, tgt, voxel_size, d)
+    return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups, violations=fewest)
+
+
+def _least_free_space(
+    pool: list[_Track], src: np.ndarray, tgt: np.ndarray, voxel_size: float, margin: float
+) -> tuple[_Track, int | None]:
+    """Of the tracks with at least ``FREE_SPACE_SHARE`` of the most inliers, the one with the
+    fewest free-space violations (ties: the first) and that count; the first track and None
+    when no estimate has 3 inliers."""
+    from .freespace import RangeImage, violations
+    from .geometry import voxel_downsample
+
+    sv = voxel_downsample(src, voxel_size)
+    images = (RangeImage.of(sv), RangeImage.of(tgt))
+    most = max(t.scored.count for t in pool)
+    best: tuple[_Track, int] | None = None
+    for t in pool:
+        if t.scored.count < FREE_SPACE_SHARE * most or t.scored.count < 3:
+            continue
+        v = violations(sv, tgt, _in_source_frame(t), margin, images=images)
+        if best is None or v < best[1]:
+            best = (t, v)
+    return best if best is not None else (pool[0], None)
+
+
+def _in_source_frame(t: _Track) -> np.ndarray:
+    """The track's estimate as a map of the unturned source onto the target."""
+    turn = np.eye(4)
+    turn[:3, :3] = t.rot
+    return t.scored.transform @ turn
 
 
 def _result(
@@ -429,6 +471,7 @@ def _result(
     coarse: list[int] | None = None,
     ups: tuple[Up, Up] | None = None,
     shortcut: bool = False,
+    violations: int | None = None,
 ) -> SearchResult:
     """The kept track as a :class:`SearchResult`, its points back in the source's frame:
     ``x = R^T x'`` for the rotated copy ``x' = R x``."""
@@ -445,4 +488,5 @@ def _result(
         ups=ups,
         scored=kept.scored,
         shortcut=shortcut,
+        violations=violations,
     )
