@@ -161,7 +161,7 @@ def test_real_fragments_are_in_their_cameras_frames(real_pair):
         assert violations(s, t, wrong, 0.1) > 3 * right
 
 
-def test_free_space_search_and_register_on_a_real_pair(real_pair):
+def test_free_space_search_and_register_on_a_real_pair(real_pair, tmp_path, capsys):
     """The source turned 150° about its camera (still in a sensor's frame): the free-space
     search keeps a right candidate, and register with free_space registers it both ways."""
     p = real_pair
@@ -181,6 +181,12 @@ def test_free_space_search_and_register_on_a_real_pair(real_pair):
         assert found.to_json()["search_violations"] == found.search_violations
     with pytest.raises(TypeError, match="free_space"):
         lr.register(src, p.target, model=model, free_space="yes")
+    from lahnet_rs.cli import main
+
+    np.save(tmp_path / "s.npy", src)
+    np.save(tmp_path / "t.npy", p.target)
+    assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--free-space"]) == 0
+    assert "free space: the kept estimate puts" in capsys.readouterr().out
     with pytest.raises(TypeError, match="free_space"):
         rs.search(model, src, p.target, voxel_size=0.05, free_space=1)
 

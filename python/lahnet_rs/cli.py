@@ -214,6 +214,11 @@ def register_command(args: argparse.Namespace) -> int:
             f"{about} ({max(reg.search_scores)} inliers; "
             f"{len(reg.search_scores)} candidates)"
         )
+    if reg.search_violations is not None:
+        print(
+            f"free space: the kept estimate puts {reg.search_violations} points of either "
+            "cloud in the other sensor's observed free space (the fewest among its rivals)"
+        )
     print(
         f"timings: model and torch loaded in {1e3 * load_s:.0f} ms; registration "
         + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
