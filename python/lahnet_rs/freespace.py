@@ -21,14 +21,19 @@ from ._validate import as_points, positive_float
 DEFAULT_DEGREES = 1.0
 
 
+def _grid(degrees: float) -> tuple[int, int]:
+    """Azimuth columns and elevation rows of the cells (the extra one holds 360° / +90°)."""
+    return int(np.ceil(360.0 / degrees)) + 1, int(np.ceil(180.0 / degrees)) + 1
+
+
 def _cells(points: npt.NDArray[np.float32], degrees: float) -> tuple[np.ndarray, np.ndarray]:
     """Each point's range from the origin and its (azimuth, elevation) cell, flattened."""
     p = points.astype(np.float64)
     r = np.linalg.norm(p, axis=1)
     az = np.degrees(np.arctan2(p[:, 0], p[:, 2])) + 180.0  # about y, 0 along +z
     el = np.degrees(np.arctan2(p[:, 1], np.hypot(p[:, 0], p[:, 2]))) + 90.0
-    rows = int(np.ceil(180.0 / degrees)) + 1
-    ia = np.minimum((az / degrees).astype(np.int64), int(np.ceil(360.0 / degrees)))
+    cols, rows = _grid(degrees)
+    ia = np.minimum((az / degrees).astype(np.int64), cols - 1)
     ie = np.minimum((el / degrees).astype(np.int64), rows - 1)
     return r, ia * rows + ie
 
@@ -48,8 +53,8 @@ class RangeImage:
         degrees = positive_float(degrees, "degrees")
         if degrees > 90:
             raise ValueError(f"degrees must be at most 90, got {degrees}")
-        cells = (int(np.ceil(360.0 / degrees)) + 1) * (int(np.ceil(180.0 / degrees)) + 1)
-        ranges = np.full(cells, np.inf)
+        cols, rows = _grid(degrees)
+        ranges = np.full(cols * rows, np.inf)
         r, c = _cells(pts, degrees)
         np.minimum.at(ranges, c, r)
         return cls(ranges, degrees)

@@ -25,8 +25,10 @@ from .rotation_search import (
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
+    FREE_SPACE_SHARE,
     SearchResult,
     search,
+    unturned,
 )
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
@@ -466,8 +468,6 @@ def free_space_judge(fwd: Registration, back: Registration) -> bool:
     ``free_space``: both have at least ``FREE_SPACE_SHARE`` of the larger inlier count and
     the backward one has fewer free-space violations, or the forward one falls short of that
     share. The violations are counted both ways, so the two directions compare directly."""
-    from .rotation_search import FREE_SPACE_SHARE
-
     nf, nb = fwd.num_inliers, back.num_inliers
     vf, vb = fwd.search_violations, back.search_violations
     most = max(nf, nb)
@@ -508,7 +508,5 @@ def _search_estimate(
     same_sample = sizes == (len(e.source_index), len(e.target_index))
     if estimator != "sc2" or mutual or options or not same_sample:
         return None
-    turn = np.eye(4)
-    turn[:3, :3] = r.rotation
-    res = replace(e.result, transform=e.result.transform @ turn)
+    res = replace(e.result, transform=unturned(e.result.transform, r.rotation))
     return r.src_points[e.source_index], r.tgt_points[e.target_index], e.correspondences, res

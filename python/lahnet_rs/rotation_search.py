@@ -449,17 +449,17 @@ def _least_free_space(
     for t in pool:
         if t.scored.count < FREE_SPACE_SHARE * most or t.scored.count < 3:
             continue
-        v = violations(sv, tgt, _in_source_frame(t), margin, images=images)
+        v = violations(sv, tgt, unturned(t.scored.transform, t.rot), margin, images=images)
         if best is None or v < best[1]:
             best = (t, v)
     return best if best is not None else (pool[0], None)
 
 
-def _in_source_frame(t: _Track) -> np.ndarray:
-    """The track's estimate as a map of the unturned source onto the target."""
+def unturned(transform: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """An estimate for the source turned by ``rotation`` as a map of the source itself."""
     turn = np.eye(4)
-    turn[:3, :3] = t.rot
-    return t.scored.transform @ turn
+    turn[:3, :3] = rotation
+    return transform @ turn
 
 
 def _result(
