@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -132,6 +133,39 @@ def test_the_search_keeps_the_least_free_space_among_enough_inliers(two_scans):
     assert v is None  # no estimate with 3 inliers: nothing to judge
 
 
+def test_sc2_runner_ups_are_in_the_running(two_scans):
+    """A slid estimate whose sc2 runner-up is the truth: the runner-up, with 60 of the 100
+    inliers, is kept for the free space it leaves empty."""
+    src, tgt, truth = two_scans
+    slid = truth.copy()
+    slid[:3, 3] += [0.4, 0.0, 0.0]
+
+    def est(t: np.ndarray, n: int, alternatives=()) -> lr.Sc2Result:
+        inliers = np.arange(200) < n
+        return lr.Sc2Result(t, inliers, 0.01, n / 200, 10, True, alternatives=list(alternatives))
+
+    scored = rs.Scored(100, np.arange(3), np.arange(3), np.zeros((200, 2), int))
+    track = _track(100, slid)
+    track.scored = replace(scored, result=est(slid, 100, [est(truth, 60)]))
+    (alt,) = rs._runner_ups(track)
+    assert alt.scored.count == 60 and alt.scored.result.alternatives == []
+    assert isinstance(alt.scored.result, lr.Sc2Result)  # register can reuse it
+    kept, v = rs._least_free_space([track], src, tgt, 0.05, 0.1)
+    np.testing.assert_array_equal(kept.scored.transform, truth)
+    assert v == violations(lr.voxel_downsample(src, 0.05), tgt, truth, 0.1)
+    too_few = replace(scored, result=est(slid, 100, [est(truth, 40)]))
+    track.scored = too_few
+    kept, _ = rs._least_free_space([track], src, tgt, 0.05, 0.1)
+    np.testing.assert_array_equal(kept.scored.transform, slid)  # 40 < half of 100
+
+
+def test_a_decided_search_still_scores_the_rivals_in_the_running():
+    coarse = [90, 40, 10, 44, 45, 0, 3, 2, 1, 0, 60, 80]
+    assert rs._in_the_running(coarse, [0]) == [4, 10, 11]  # >= 45, half of 90; 44 is not
+    assert rs._in_the_running(coarse, list(range(12))) == []  # undecided: all scored already
+    assert rs._in_the_running([0] * 12, [0]) == list(range(1, 12))
+
+
 def test_the_two_sided_free_space_judge():
     def reg(n: int, v: int | None):
         return SimpleNamespace(num_inliers=n, search_violations=v)
@@ -191,6 +225,42 @@ def test_free_space_search_and_register_on_a_real_pair(real_pair, tmp_path, caps
         rs.search(model, src, p.target, voxel_size=0.05, free_space=1)
 
 
+def test_rivals_widen_the_free_space_pool_on_a_real_pair(real_pair, monkeypatch):
+    """With free_space_rivals the search also scores the candidates a clear coarse winner
+    spared with half its coarse score, with sc2 runner-ups, and still keeps a right one."""
+    p = real_pair
+    turn = _yaw(150)
+    src = (p.source @ turn[:3, :3].T).astype(np.float32)
+    truth = p.transform @ np.linalg.inv(turn)
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    full: list[tuple[int, int]] = []
+    score = rs._score
+
+    def spy(*args):  # records the candidates scored in full and the runner-ups asked for
+        if list(args[7][:2]) == [0, 9]:
+            full.append((int(args[7][2]), args[9] if len(args) > 9 else 0))
+        return score(*args)
+
+    monkeypatch.setattr(rs, "_score", spy)
+    r = rs.search(model, src, p.target, voxel_size=0.05, free_space=True, free_space_rivals=True)
+    coarse, decided = r.coarse_scores, rs._to_score(r.coarse_scores)
+    assert sorted(k for k, _ in full) == sorted(decided + rs._in_the_running(coarse, decided))
+    assert {a for _, a in full} == {rs.FREE_SPACE_ALTERNATIVES}
+    turned = np.eye(4)
+    turned[:3, :3] = r.rotation
+    assert rre(r.scored.transform @ turned, truth) < 5 and r.violations is not None
+    full.clear()
+    rs.search(model, src, p.target, voxel_size=0.05, free_space=True)
+    assert sorted(k for k, _ in full) == decided and {a for _, a in full} == {0}
+    monkeypatch.undo()
+    with pytest.raises(ValueError, match="free_space=True"):
+        rs.search(model, src, p.target, voxel_size=0.05, free_space_rivals=True)
+    with pytest.raises(ValueError, match="free_space=True"):
+        lr.register(src, p.target, model=model, free_space_rivals=True)
+    with pytest.raises(TypeError, match="free_space_rivals"):
+        lr.register(src, p.target, model=model, free_space=True, free_space_rivals=1)
+
+
 def test_free_space_is_evaluates_default_and_registers_option(tmp_path):
     from lahnet_rs.cli import _parser
     from lahnet_rs.evaluate import EvalConfig
@@ -203,3 +273,9 @@ def test_free_space_is_evaluates_default_and_registers_option(tmp_path):
     assert EvalConfig(benchmark="3DMatch", data_root=str(tmp_path), method="fpfh").free_space
     with pytest.raises(TypeError, match="free_space"):
         EvalConfig(benchmark="3DMatch", data_root=str(tmp_path), method="fpfh", free_space=1)
+    assert not _parser().parse_args(ev).free_space_rivals
+    assert _parser().parse_args([*ev, "--free-space-rivals"]).free_space_rivals
+    kw = dict(benchmark="3DMatch", data_root=str(tmp_path), method="fpfh")
+    assert not EvalConfig(**kw).free_space_rivals
+    with pytest.raises(ValueError, match="free_space"):
+        EvalConfig(**kw, free_space=False, free_space_rivals=True)

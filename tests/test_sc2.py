@@ -63,6 +63,67 @@ def test_equals_the_numpy_reference(seed, outliers, weighted):
     np.testing.assert_array_equal(got.inliers, keep)
 
 
+def _near(a: np.ndarray, b: np.ndarray, shift: float) -> bool:
+    return rre(a, b) < 5.0 and np.linalg.norm(a[:3, 3] - b[:3, 3]) < shift
+
+
+def _three_motions(rng: np.random.Generator):
+    """Correspondences of three rigid motions, each in a region of its own (so a seed lies
+    in each), and noise."""
+    groups = []
+    for g, (angle, shift, n) in enumerate([(0.3, 0.3, 200), (1.5, -0.5, 120), (-2.0, 0.8, 80)]):
+        c, s = np.cos(angle), np.sin(angle)
+        t = np.array([[c, -s, 0, shift], [s, c, 0, -shift], [0, 0, 1, 0.1], [0, 0, 0, 1.0]])
+        p = rng.uniform(0, 1, (n, 3)) + np.array([3.0 * g, 0.0, 0.0])
+        groups.append((p, p @ t[:3, :3].T + t[:3, 3]))
+    noise = rng.uniform(0, 1, (100, 3))
+    groups.append((noise, rng.uniform(0, 1, (100, 3))))
+    src = np.concatenate([a for a, _ in groups]).astype(np.float32)
+    tgt = np.concatenate([b for _, b in groups]).astype(np.float32)
+    return src, tgt, np.stack([np.arange(len(src))] * 2, 1)
+
+
+@pytest.mark.parametrize("asked", [1, 2, 5])
+def test_alternatives_equal_the_reference_runner_ups(asked):
+    """The distinct runner-ups: hypotheses by inlier count, skipped near a kept one before
+    and after their refit (5°, 2 distances), at most 4 refits per alternative asked for."""
+    src, tgt, corr = _three_motions(np.random.default_rng(4))
+    kw = dict(distance=0.05, compat_distance=0.05, nms_radius=0.5, k1=12, k2=8)
+    got = lr.sc2(src, tgt, corr, **kw, alternatives=asked)
+    want = reference.sc2(src, tgt, corr, **kw)
+    counts, hyps = want["counts"], want["hypotheses"]
+    order = sorted(
+        (i for i in range(len(counts)) if counts[i] >= 0 and i != want["best"]),
+        key=lambda i: (-counts[i], i),
+    )
+    kept, expect, refits = [got.transform], [], 4 * asked
+    for i in order:
+        if any(_near(k, hyps[i], 0.1) for k in kept):
+            continue
+        if refits == 0:
+            break
+        refits -= 1
+        h, keep = _refit(src, tgt, corr, hyps[i], 0.05, 20, True)
+        if any(_near(k, h, 0.1) for k in kept):
+            continue
+        kept.append(h)
+        expect.append((h, keep))
+        if len(expect) == asked:
+            break
+    assert len(got.alternatives) == min(asked, 2)  # two other motions; the noise fits none
+    assert len(got.alternatives) == len(expect)
+    for a, (h, keep) in zip(got.alternatives, expect, strict=True):
+        np.testing.assert_allclose(a.transform, h, atol=1e-6)
+        np.testing.assert_array_equal(a.inliers, keep)
+        assert a.success and a.fitness == pytest.approx(keep.sum() / len(corr))
+    assert sorted(int(a.inliers.sum()) for a in got.alternatives) == [80, 120][-asked:]
+    alone = lr.sc2(src, tgt, corr, **kw)
+    np.testing.assert_array_equal(alone.transform, got.transform)
+    assert alone.alternatives == []
+    with pytest.raises(ValueError, match="alternatives"):
+        lr.sc2(src, tgt, corr, alternatives=-1)
+
+
 def test_weighted_refit_is_more_precise_under_noise():
     """SC²-PCR's weighting pulls the fit towards the low-residual inliers."""
     errs = {False: [], True: []}

@@ -70,11 +70,13 @@ def sc2(
     power_iterations: int,
     refine_rounds: int,
     weighted_refit: bool,
+    alternatives: int,
 ) -> tuple[
     tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool],
     npt.NDArray[np.int64],
     list[list[int]],
     int | None,
+    list[tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool]],
 ]: ...
 def geometry_plan(
     coords_arr: npt.NDArray[np.int32],

@@ -342,6 +342,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "search_scorer": args.search_scorer,
         "shortcut": not args.no_shortcut,
         "free_space": args.free_space,
+        "free_space_rivals": args.free_space_rivals,
     }
 
 
@@ -349,7 +350,8 @@ def _search_args(
     p: argparse.ArgumentParser, default: int | None, help: str, free_space: bool
 ) -> None:
     """--rotation-search (its default and help differ by command), --reorient, --level,
-    --search-scorer, --no-shortcut and --free-space (its default differs by command)."""
+    --search-scorer, --no-shortcut, --free-space (its default differs by command) and
+    --free-space-rivals."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
     p.add_argument(
         "--reorient",
@@ -385,6 +387,12 @@ def _search_args(
         help="both clouds are in their sensors' frames (sensor at the origin, as 3DMatch "
         "fragments and KITTI scans): keep the search candidate that puts the fewest points in "
         "the space the other sensor saw empty, among those with half the best one's inliers",
+    )
+    p.add_argument(
+        "--free-space-rivals",
+        action="store_true",
+        help="with --free-space, also judge the candidates a clear coarse winner spared (with "
+        "half its coarse score) and sc2's distinct runner-up fits of every candidate",
     )
 
 

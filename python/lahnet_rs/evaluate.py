@@ -77,6 +77,7 @@ class EvalConfig:
     # the search keeps the candidate that leaves the most free space empty (freespace.py):
     # 3DMatch fragments and KITTI scans are in their sensors' frames
     free_space: bool = True
+    free_space_rivals: bool = False  # a wider pool for it (rotation_search.search)
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -129,8 +130,11 @@ class EvalConfig:
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         check_options(self.level, self.search_scorer, "search_scorer", self.shortcut)
-        if not isinstance(self.free_space, bool):
-            raise TypeError(f"free_space must be a bool, got {type(self.free_space).__name__}")
+        for name in ("free_space", "free_space_rivals"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, got {type(getattr(self, name)).__name__}")
+        if self.free_space_rivals and not self.free_space:
+            raise ValueError("free_space_rivals widens the free-space pool: it needs free_space")
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -264,6 +268,7 @@ class Features:
             scorer=self.cfg.search_scorer,
             shortcut=self.cfg.shortcut,
             free_space=self.cfg.free_space,
+            free_space_rivals=self.cfg.free_space_rivals,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

@@ -291,6 +291,7 @@ def register(
     shortcut: bool = True,
     two_sided: bool = True,
     free_space: bool = False,
+    free_space_rivals: bool = False,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -319,14 +320,22 @@ def register(
     as 3DMatch fragments and raw scans): the search then keeps, of its candidates with at
     least half the best one's inliers, the one that puts the fewest points in the space
     the other sensor saw empty, and two-sided registration picks its direction the same way
-    (:mod:`lahnet_rs.freespace`; docs/evaluation.md, "Free space").
+    (:mod:`lahnet_rs.freespace`; docs/evaluation.md, "Free space"); ``free_space_rivals``
+    widens the candidates judged so (:func:`lahnet_rs.rotation_search.search`).
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
-    for name, flag in (("two_sided", two_sided), ("free_space", free_space)):
+    flags = (
+        ("two_sided", two_sided),
+        ("free_space", free_space),
+        ("free_space_rivals", free_space_rivals),
+    )
+    for name, flag in flags:
         if not isinstance(flag, bool):
             raise TypeError(f"{name} must be True or False, got {flag!r}")
+    if free_space_rivals and not free_space:
+        raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
@@ -346,6 +355,7 @@ def register(
         search_scorer=search_scorer,
         shortcut=shortcut,
         free_space=free_space,
+        free_space_rivals=free_space_rivals,
     )
     reg, sv, tv = one(src, tgt)
     if two_sided and not reg.search_shortcut:
@@ -388,6 +398,7 @@ class _OneWay:
     search_scorer: str
     shortcut: bool
     free_space: bool = False
+    free_space_rivals: bool = False
 
     def __call__(
         self, src: npt.NDArray[np.float32], tgt: npt.NDArray[np.float32]
@@ -407,6 +418,7 @@ class _OneWay:
             scorer=self.search_scorer,
             shortcut=self.shortcut,
             free_space=self.free_space,
+            free_space_rivals=self.free_space_rivals,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
         steps = len(r.scores)

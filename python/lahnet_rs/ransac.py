@@ -82,11 +82,13 @@ def ransac(
 class Sc2Result(RansacResult):
     """:func:`sc2`'s estimate (``iterations`` = hypotheses scored, one per seed) and what
     led to it: the seeds, best first; per seed its consensus set (seed first); the index of
-    the winning seed (None when no set gave a valid fit)."""
+    the winning seed (None when no set gave a valid fit); with ``alternatives``, the refitted
+    runner-up hypotheses, each distinct from the winner and from those before it."""
 
     seeds: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     consensus: list[list[int]] = field(default_factory=list)
     best: int | None = None
+    alternatives: list[RansacResult] = field(default_factory=list)
 
 
 def sc2(
@@ -103,6 +105,7 @@ def sc2(
     power_iterations: int = 10,
     refine_rounds: int = 20,
     weighted_refit: bool = True,
+    alternatives: int = 0,
 ) -> Sc2Result:
     """Spatial-compatibility estimation (SC²-PCR style; docs/estimation.md) on (K, 2)
     correspondences ``(source, target)``.
@@ -118,6 +121,11 @@ def sc2(
     inlier count stops changing; ``weighted_refit=False`` refits unweighted ``refine_rounds``
     + 1 times, as :func:`ransac` does. Deterministic, no random choice; at most 40 000
     correspondences.
+
+    ``alternatives``: also refit, the same way, up to this many runner-up hypotheses (most
+    inliers first; at most ``4 * alternatives`` refits) whose rotation differs by at least
+    5° or whose translation by at least ``2 * distance`` from the winner's and from each
+    other's, for a caller that judges them by other evidence (the free-space search does).
     """
     if not isinstance(weighted_refit, bool):
         raise TypeError(f"weighted_refit must be True or False, got {weighted_refit!r}")
@@ -126,7 +134,7 @@ def sc2(
     if len(corr) < 3:
         raise ValueError(f"sc2 needs at least 3 correspondences, got {len(corr)}")
     d = positive_float(distance, "distance")
-    out, seeds, sets, best = _native.sc2(
+    out = _native.sc2(
         s,
         t,
         corr,
@@ -139,8 +147,16 @@ def sc2(
         integer(power_iterations, "power_iterations", minimum=1, maximum=1000),
         integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
         weighted_refit,
+        integer(alternatives, "alternatives", minimum=0, maximum=1000),
     )
-    return Sc2Result(*out, seeds=seeds, consensus=[list(x) for x in sets], best=best)
+    out, seeds, sets, best, alts = out
+    return Sc2Result(
+        *out,
+        seeds=seeds,
+        consensus=[list(x) for x in sets],
+        best=best,
+        alternatives=[RansacResult(*a) for a in alts],
+    )
 
 
 ESTIMATORS = ("ransac", "sc2")

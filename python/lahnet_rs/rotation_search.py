@@ -12,15 +12,15 @@ docs/evaluation.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ._validate import integer
+from .ransac import RansacResult, Sc2Result
 
 if TYPE_CHECKING:
-    from .ransac import RansacResult
     from .up import Up
 
 #: Candidates of ``register`` and ``lahnet evaluate`` (indoors): 30° yaw steps, so some
@@ -75,6 +75,11 @@ SHORTCUT_RATIO = 0.4
 #: With ``free_space``: the candidates in the running have at least this share of the best
 #: candidate's inliers; the one of them with the fewest free-space violations is kept.
 FREE_SPACE_SHARE = 0.5
+#: With ``free_space_rivals`` (and the sc2 scorer): each scored candidate also brings up to
+#: this many of sc2's runner-up hypotheses (distinct from its estimate:
+#: ``lr.sc2(alternatives=)``) into the running: a slide along a wall can be sc2's best fit of
+#: a right rotation, the right translation a runner-up (docs/evaluation.md, "Rivals").
+FREE_SPACE_ALTERNATIVES = 5
 
 
 def check_options(
@@ -189,11 +194,12 @@ def _score(
     distance: float,
     seed: list[int],
     scorer: str = "ransac",
+    alternatives: int = 0,
 ) -> Scored:
     """Inliers of ``num_points`` sampled source voxels matched with the target sample
     ``ti``, and the estimate: ``"ransac"`` on the mutual matches, ``"sc2"`` on every
-    nearest feature. Each score draws from its own ``seed``, so it does not depend on which
-    others are scored."""
+    nearest feature (with up to ``alternatives`` runner-ups). Each score draws from its own
+    ``seed``, so it does not depend on which others are scored."""
     from .correspond import mutual_matches
     from .ransac import ransac, sc2
 
@@ -203,7 +209,7 @@ def _score(
     if len(c) < 3:
         return Scored(0, si, ti, c)
     if scorer == "sc2":
-        est = sc2(pts[si], tp[ti], c, distance=distance)
+        est = sc2(pts[si], tp[ti], c, distance=distance, alternatives=alternatives)
     else:
         seed = int(rng.integers(1 << 31))
         est = ransac(pts[si], tp[ti], c, distance=distance, max_iterations=10_000, seed=seed)
@@ -223,6 +229,14 @@ def _to_score(coarse: list[int]) -> list[int]:
     if far and coarse[k] >= CONFIDENT_INLIERS and coarse[k] >= CONFIDENT_RATIO * max(far):
         return sorted({(k + d) % n for d in range(-DECIDED_NEIGHBOURS, DECIDED_NEIGHBOURS + 1)})
     return list(range(n))
+
+
+def _in_the_running(coarse: list[int], full: list[int]) -> list[int]:
+    """With ``free_space_rivals``: the candidates not yet scored in full whose coarse score reaches
+    ``FREE_SPACE_SHARE`` of the best. A clear coarse winner is scored alone, but a rival
+    with half its inliers may still be the one that leaves the free space empty."""
+    cut = FREE_SPACE_SHARE * max(coarse)
+    return [k for k in range(len(coarse)) if k not in full and coarse[k] >= cut]
 
 
 def _rival(scores: list[int], best: int) -> int | None:
@@ -300,6 +314,7 @@ class _Again:
     distance: float
     seed: int
     scorer: str
+    alternatives: int = 0
 
     def reorient(self, tracks: list[_Track], rounds: int) -> _Track:
         """``rounds`` of re-orientation (see :func:`search`); the best-scoring track."""
@@ -324,6 +339,7 @@ class _Again:
                     self.distance,
                     seed,
                     self.scorer,
+                    self.alternatives,
                 )
                 t.history.append(s2.count)
                 if s2.count > t.scored.count:
@@ -350,6 +366,7 @@ def search(
     scorer: str = DEFAULT_SCORER,
     shortcut: bool = True,
     free_space: bool = False,
+    free_space_rivals: bool = False,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -377,7 +394,14 @@ def search(
     ``CONFIDENT_INLIERS``), it takes the place of the yaw search's winner: no yaw candidate
     is described, nor is it re-oriented (that round cost half of ``register``'s time for
     the same dev-val recall; docs/evaluation.md, "Shortcut"). Otherwise the search runs,
-    reusing that description of the target."""
+    reusing that description of the target.
+
+    With ``free_space`` the kept candidate is the one, among those with at least
+    ``FREE_SPACE_SHARE`` of the most inliers, that puts the fewest points in the space the
+    other sensor saw empty (:mod:`lahnet_rs.freespace`). ``free_space_rivals`` widens that
+    pool: a decided coarse stage also scores in full the candidates with at least
+    ``FREE_SPACE_SHARE`` of its best coarse score, and every sc2 score brings up to
+    ``FREE_SPACE_ALTERNATIVES`` distinct runner-up hypotheses."""
     from ._validate import as_device
     from .model import extract_features
     from .up import estimate_up, leveling
@@ -385,8 +409,11 @@ def search(
     if device is not None:
         model = model.to(as_device(device))
     check_options(level, scorer, shortcut=shortcut)
-    if not isinstance(free_space, bool):
-        raise TypeError(f"free_space must be a bool, got {type(free_space).__name__}")
+    for name, flag in (("free_space", free_space), ("free_space_rivals", free_space_rivals)):
+        if not isinstance(flag, bool):
+            raise TypeError(f"{name} must be a bool, got {type(flag).__name__}")
+    if free_space_rivals and not free_space:
+        raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -413,8 +440,9 @@ def search(
         for k in range(len(rots))
     ]
     full = _to_score(coarse)
+    alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
     scored = {
-        k: _score(pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer)
+        k: _score(pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts)
         for k in full
     }
     scores = [scored[k].count if k in scored else 0 for k in range(len(rots))]
@@ -424,11 +452,15 @@ def search(
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
     tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
-    again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer)
+    again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer, alts)
     kept = again.reorient(tracks, rounds)
     if not free_space:
         return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups)
-    pool = tracks + [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in full]
+    for k in _in_the_running(coarse, full) if free_space_rivals else []:
+        scored[k] = _score(
+            pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts
+        )
+    pool = tracks + [_Track(k, rots[k], s, pts[k], feats[k], tfs[k]) for k, s in scored.items()]
     kept, fewest = _least_free_space(pool, src, tgt, voxel_size, d)
     return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups, violations=fewest)
 
@@ -442,6 +474,7 @@ def _least_free_space(
     from .freespace import RangeImage, violations
     from .geometry import voxel_downsample
 
+    pool = [u for t in pool for u in (t, *_runner_ups(t))]
     sv = voxel_downsample(src, voxel_size)
     images = (RangeImage.of(sv), RangeImage.of(tgt))
     most = max(t.scored.count for t in pool)
@@ -453,6 +486,21 @@ def _least_free_space(
         if best is None or v < best[1]:
             best = (t, v)
     return best if best is not None else (pool[0], None)
+
+
+def _runner_ups(t: _Track) -> list[_Track]:
+    """The track's sc2 runner-up hypotheses as tracks of their own: the same copy,
+    samples and matches, another estimate (whose ``alternatives`` are dropped)."""
+    res = t.scored.result
+    if not isinstance(res, Sc2Result):
+        return []
+    out = []
+    for a in res.alternatives:
+        fit = {f.name: getattr(a, f.name) for f in fields(RansacResult)}
+        est = replace(res, **fit, alternatives=[])
+        scored = replace(t.scored, count=int(a.inliers.sum()), result=est)
+        out.append(replace(t, scored=scored, history=[]))
+    return out
 
 
 def unturned(transform: np.ndarray, rotation: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ use crate::error::{invalid, Error, Result};
 use crate::points::Point;
 pub use crate::ransac::Refit;
 use crate::ransac::{check_correspondences, failure, finish, Pairs, RansacResult};
-use crate::se3::kabsch_weighted;
+use crate::se3::{kabsch_weighted, Rigid};
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -52,7 +52,18 @@ pub struct Sc2Params {
     pub refine_rounds: usize,
     /// How those refits weigh the inliers.
     pub refit: Refit,
+    /// Also refit up to this many runner-up hypotheses that differ from the winner and
+    /// from each other (see [`DISTINCT_DEGREES`]), for a caller that judges them by other
+    /// evidence (e.g. free space). 0: none.
+    pub alternatives: usize,
 }
+
+/// Two hypotheses are distinct when their rotations differ by at least this angle or
+/// their translations by at least twice the inlier distance.
+pub const DISTINCT_DEGREES: f64 = 5.0;
+/// Refits allowed per alternative asked for: bounds the work when runner-ups far from the
+/// winner before their refit converge onto it (or onto each other) during it.
+const REFITS_PER_ALTERNATIVE: usize = 4;
 
 impl Default for Sc2Params {
     fn default() -> Self {
@@ -66,6 +77,7 @@ impl Default for Sc2Params {
             power_iterations: 10,
             refine_rounds: 20,
             refit: Refit::Weighted,
+            alternatives: 0,
         }
     }
 }
@@ -80,6 +92,9 @@ pub struct Sc2Output {
     pub consensus: Vec<Vec<u32>>,
     /// Index into `seeds` of the hypothesis that won (None when none was valid).
     pub best: Option<usize>,
+    /// Up to `alternatives` refitted runner-ups, most inliers (before the refit) first;
+    /// each distinct from the winner and from those before it.
+    pub alternatives: Vec<RansacResult>,
 }
 
 /// The first-order compatibility bit matrix, one row of `words` u64 per correspondence.
@@ -527,23 +542,83 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
         .filter_map(|(n, (_, h))| h.as_ref().map(|(count, _)| (*count, n)))
         .max_by(|a, b| a.0.cmp(&b.0).then(b.1.cmp(&a.1)))
         .map(|(_, n)| n);
-    let result = match best {
-        Some(n) => finish(
+    let refit = |h: Rigid| {
+        finish(
             &pairs,
-            hyps[n].1.expect("valid").1,
+            h,
             prm.distance,
             prm.refine_rounds,
             hyps.len(),
             prm.refit,
-        ),
-        None => failure(k, hyps.len()),
+        )
+    };
+    let (result, alternatives) = match best {
+        Some(n) => {
+            let result = refit(hyps[n].1.expect("valid").1);
+            let alts = runner_ups(&hyps, n, &result, prm, refit);
+            (result, alts)
+        }
+        None => (failure(k, hyps.len()), Vec::new()),
     };
     Ok(Sc2Output {
         result,
         seeds,
         consensus: hyps.into_iter().map(|(s, _)| s).collect(),
         best,
+        alternatives,
     })
+}
+
+/// The refitted runner-ups of [`Sc2Params::alternatives`]: hypotheses in order of their
+/// inlier counts (ties: seed order), skipped when they lie near one already kept, before
+/// and after their refit; at most `REFITS_PER_ALTERNATIVE` refits per alternative.
+fn runner_ups(
+    hyps: &[(Vec<u32>, Hypothesis)],
+    best: usize,
+    winner: &RansacResult,
+    prm: &Sc2Params,
+    refit: impl Fn(Rigid) -> RansacResult,
+) -> Vec<RansacResult> {
+    if prm.alternatives == 0 {
+        return Vec::new();
+    }
+    let mut order: Vec<(usize, usize, Rigid)> = hyps
+        .iter()
+        .enumerate()
+        .filter(|&(n, _)| n != best)
+        .filter_map(|(n, (_, h))| h.map(|(count, h)| (count, n, h)))
+        .collect();
+    order.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+    let shift = 2.0 * prm.distance;
+    let mut kept = vec![Rigid::from_matrix(&winner.transform)];
+    let mut out = Vec::new();
+    let mut refits = prm.alternatives * REFITS_PER_ALTERNATIVE;
+    for (_, _, h) in order {
+        if kept.iter().any(|k| near(k, &h, shift)) {
+            continue;
+        }
+        if refits == 0 {
+            break;
+        }
+        refits -= 1;
+        let r = refit(h);
+        let fitted = Rigid::from_matrix(&r.transform);
+        if !r.success || kept.iter().any(|k| near(k, &fitted, shift)) {
+            continue;
+        }
+        kept.push(fitted);
+        out.push(r);
+        if out.len() == prm.alternatives {
+            break;
+        }
+    }
+    out
+}
+
+/// Whether `a` and `b` are within [`DISTINCT_DEGREES`] and `shift` of each other.
+fn near(a: &Rigid, b: &Rigid, shift: f64) -> bool {
+    let cos = (((a.r.transpose() * b.r).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    cos.acos().to_degrees() < DISTINCT_DEGREES && (a.t - b.t).norm() < shift
 }
 
 #[cfg(test)]
@@ -678,6 +753,76 @@ mod tests {
         ] {
             assert!(sc2(&pts, &pts, &corr, &bad).is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn alternatives_are_the_distinct_runner_ups() {
+        // Two rigid motions: 300 correspondences follow the first, 150 (in a region of
+        // their own, so a seed lies there) the second, 150 are noise.
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let mut u = || rng.uniform() * 2.0 - 1.0;
+        let a = Rigid::from_matrix(&rot_z(0.3, [0.3, 0.3, 0.3]));
+        let b = Rigid::from_matrix(&rot_z(1.5, [-0.5, -0.5, -0.5]));
+        let (mut src, mut tgt) = (Vec::new(), Vec::new());
+        for i in 0..600 {
+            let p = Vector3::new(
+                u() + if (300..450).contains(&i) { 3.0 } else { 0.0 },
+                u(),
+                u(),
+            );
+            let q = match i {
+                0..300 => a.apply(&p),
+                300..450 => b.apply(&p),
+                _ => Vector3::new(u(), u(), u()),
+            };
+            src.push([p.x as f32, p.y as f32, p.z as f32]);
+            tgt.push([q.x as f32, q.y as f32, q.z as f32]);
+        }
+        let corr: Vec<[u32; 2]> = (0..600).map(|i| [i, i]).collect();
+        let prm = Sc2Params {
+            distance: 0.05,
+            nms_radius: 0.5,
+            alternatives: 3,
+            ..Default::default()
+        };
+        let out = sc2(&src, &tgt, &corr, &prm).unwrap();
+        assert_eq!(out.result.inliers.iter().filter(|&&x| x).count(), 300);
+        assert_eq!(
+            out.alternatives.len(),
+            1,
+            "the noise gives no second distinct fit"
+        );
+        let alt = &out.alternatives[0];
+        assert!(alt.success);
+        assert_eq!(alt.inliers.iter().filter(|&&x| x).count(), 150);
+        assert!(alt.inliers[300..450].iter().all(|&x| x));
+        let fit = Rigid::from_matrix(&alt.transform);
+        assert!(near(&fit, &b, 0.01));
+        let none = sc2(
+            &src,
+            &tgt,
+            &corr,
+            &Sc2Params {
+                alternatives: 0,
+                ..prm
+            },
+        )
+        .unwrap();
+        assert!(none.alternatives.is_empty());
+        assert_eq!(
+            none.result, out.result,
+            "asking for alternatives leaves the winner as it is"
+        );
+    }
+
+    fn rot_z(angle: f64, t: [f64; 3]) -> [[f64; 4]; 4] {
+        let (s, c) = angle.sin_cos();
+        [
+            [c, -s, 0.0, t[0]],
+            [s, c, 0.0, t[1]],
+            [0.0, 0.0, 1.0, t[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
     }
 
     #[test]

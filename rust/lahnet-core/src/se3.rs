@@ -22,6 +22,14 @@ impl Rigid {
         self.r * p + self.t
     }
 
+    /// From a row-major 4x4 (its last row ignored).
+    pub fn from_matrix(m: &[[f64; 4]; 4]) -> Self {
+        Self {
+            r: Matrix3::from_fn(|i, j| m[i][j]),
+            t: Vector3::new(m[0][3], m[1][3], m[2][3]),
+        }
+    }
+
     /// Row-major 4x4.
     pub fn to_matrix(&self) -> [[f64; 4]; 4] {
         std::array::from_fn(|i| {

@@ -174,10 +174,11 @@ type Sc2Out<'py> = (
     Bound<'py, PyArray1<i64>>,
     Vec<Vec<u32>>,
     Option<usize>,
+    Vec<RansacOut<'py>>,
 );
 
 /// Spatial-compatibility estimation: `(ransac-like tuple, seeds (S,), consensus sets (per
-/// seed, seed first), index of the winning seed or None)`.
+/// seed, seed first), index of the winning seed or None, refitted distinct runner-ups)`.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 pub fn sc2<'py>(
@@ -194,6 +195,7 @@ pub fn sc2<'py>(
     power_iterations: usize,
     refine_rounds: usize,
     weighted_refit: bool,
+    alternatives: usize,
 ) -> PyResult<Sc2Out<'py>> {
     let (s, t) = (points(&src)?, points(&tgt)?);
     let corr = pairs(&correspondences)?;
@@ -212,13 +214,20 @@ pub fn sc2<'py>(
         power_iterations,
         refine_rounds,
         refit,
+        alternatives,
     };
     let out = run(py, move || core_sc2::sc2(&s, &t, &corr, &prm))?;
+    let alternatives = out
+        .alternatives
+        .into_iter()
+        .map(|r| ransac_out(py, r))
+        .collect::<PyResult<Vec<_>>>()?;
     Ok((
         ransac_out(py, out.result)?,
         vec1(py, out.seeds.into_iter().map(i64::from).collect()),
         out.consensus,
         out.best,
+        alternatives,
     ))
 }
 
