@@ -221,6 +221,11 @@ def test_free_space_search_and_register_on_a_real_pair(real_pair, tmp_path, caps
     np.save(tmp_path / "t.npy", p.target)
     assert main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--free-space"]) == 0
     assert "free space: the kept estimate puts" in capsys.readouterr().out
+    assert (
+        main(["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--free-space-rivals"])
+        != 0
+    )
+    assert "needs free_space=True" in capsys.readouterr().err
     with pytest.raises(TypeError, match="free_space"):
         rs.search(model, src, p.target, voxel_size=0.05, free_space=1)
 
