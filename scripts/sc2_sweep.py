@@ -29,6 +29,8 @@ from lahnet_rs.metrics import rmse_3dmatch
 # name -> (correspondence mode, sc2 keyword overrides); distances in metres at 5 cm voxels.
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "base": ("all", {}),
+    # lahnet evaluate's sc2 estimate with free_space_rivals: runner-ups judged by free space
+    "judged": ("all", {"judged": True}),
     "ransac-mutual": ("mutual", {"estimator": "ransac"}),
     "cd05": ("all", {"compat_distance": 0.05}),
     "cd075": ("all", {"compat_distance": 0.075}),
@@ -74,6 +76,10 @@ def estimate(
     seed: int,
 ) -> np.ndarray:
     kw = dict(mode_kw)
+    if kw.pop("judged", False):
+        from lahnet_rs.evaluate import _judged_sc2
+
+        return _judged_sc2(sp, tp, corr, distance, kw.get("compat_distance")).transform
     if kw.pop("estimator", "sc2") == "ransac":
         return lr.ransac(
             sp, tp, corr, distance=distance, max_iterations=50_000, seed=seed

@@ -110,7 +110,9 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
     retrained weights under the same path, are refused."""
     bench, weights = setup
     out = tmp_path / "all"
-    evaluate(cfg(bench, weights, out, estimator="sc2", estimate_on="all"), progress=False)
+    # the published sc2 estimate (the free-space judged one: tests/test_freespace.py)
+    plain = dict(estimator="sc2", estimate_on="all", free_space_rivals=False)
+    evaluate(cfg(bench, weights, out, **plain), progress=False)
     pairs = ThreeDMatchBenchmark(bench).pairs
     for f in sorted((out / "pairs").glob("*.json")):
         row = json.loads(f.read_text())
@@ -125,10 +127,7 @@ def test_estimate_on_all_matches_and_settings_guard(setup, tmp_path: Path) -> No
     with pytest.raises(ValueError, match="estimate_on"):
         evaluate(cfg(bench, weights, out, estimator="sc2"), progress=False)
     with pytest.raises(ValueError, match="compat_distance"):
-        evaluate(
-            cfg(bench, weights, out, estimator="sc2", estimate_on="all", compat_distance=0.08),
-            progress=False,
-        )
+        evaluate(cfg(bench, weights, out, **plain, compat_distance=0.08), progress=False)
     with pytest.raises(ValueError, match="sc2 estimator only"):
         cfg(bench, weights, tmp_path / "s", compat_distance=0.08)
     with pytest.raises(ValueError, match="compat_distance"):
@@ -158,7 +157,8 @@ def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -
     sc2's compatibility threshold passed through."""
     bench, weights = setup
     out = tmp_path / "both"
-    c = cfg(bench, weights, out, estimator="sc2", estimate_on="both", compat_distance=0.08)
+    both = dict(estimator="sc2", estimate_on="both", compat_distance=0.08)
+    c = cfg(bench, weights, out, **both, free_space_rivals=False)  # the published estimate
     evaluate(c, progress=False)
     for f in sorted((out / "pairs").glob("*.json")):
         row = json.loads(f.read_text())
@@ -173,18 +173,29 @@ def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -
 
 
 def test_sc2_sweep_reproduces_the_runner(setup, tmp_path: Path) -> None:
-    """scripts/sc2_sweep.py re-samples the cached features as the runner does: its base
-    setting's RR equals the runner's pooled RR of the same pairs."""
+    """scripts/sc2_sweep.py re-samples the cached features as the runner does: its
+    "judged" setting's RR (free-space judged runner-ups, the runner's default for lahnet)
+    equals the runner's pooled RR of the same pairs."""
     bench, weights = setup
     out = tmp_path / "sweep"
-    evaluate(cfg(bench, weights, out, estimator="sc2", estimate_on="all"), progress=False)
+    c = cfg(bench, weights, out, estimator="sc2", estimate_on="all")
+    assert c.free_space_rivals
+    evaluate(c, progress=False)
     rows = [json.loads(f.read_text()) for f in sorted((out / "pairs").glob("*.json"))]
     ok = [r["n"]["800"]["success"] for r in rows if r["j"] - r["i"] > 1]
     script = Path(__file__).parents[1] / "scripts" / "sc2_sweep.py"
-    run = [sys.executable, str(script), str(out), "--variants", "base,cd05", "--num-points", "800"]
+    run = [
+        sys.executable,
+        str(script),
+        str(out),
+        "--variants",
+        "base,judged",
+        "--num-points",
+        "800",
+    ]
     text = subprocess.run(run, capture_output=True, text=True, check=True).stdout
-    base = next(line for line in text.splitlines() if line.split()[:1] == ["base"])
-    assert f"RR {100 * np.mean(ok):5.1f}" in base and f"pairs={len(ok)}" in text
+    judged = next(line for line in text.splitlines() if line.split()[:1] == ["judged"])
+    assert f"RR {100 * np.mean(ok):5.1f}" in judged and f"pairs={len(ok)}" in text
 
 
 def test_real_benchmark_files(bench_dir: Path, real_dir: Path, setup, tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ import pytest
 import lahnet_rs as lr
 import lahnet_rs.rotation_search as rs
 from lahnet_rs.data import ThreeDMatchBenchmark
-from lahnet_rs.freespace import RangeImage, violations
+from lahnet_rs.freespace import RangeImage, least_violating, violations
 from lahnet_rs.metrics import rre, rte
 from lahnet_rs.pipeline import free_space_judge
 
@@ -166,6 +166,56 @@ def test_a_decided_search_still_scores_the_rivals_in_the_running():
     assert rs._in_the_running([0] * 12, [0]) == list(range(1, 12))
 
 
+def test_least_violating_applies_the_share_then_the_count(two_scans):
+    src, tgt, truth = two_scans
+    slid = truth.copy()
+    slid[:3, 3] += [0.4, 0.0, 0.0]
+    pick = least_violating
+    assert pick(src, tgt, [(100, slid), (60, truth)], 0.1, 0.5)[0] == 1
+    assert pick(src, tgt, [(100, slid), (40, truth)], 0.1, 0.5)[0] == 0  # 40 < half of 100
+    i, v = pick(src, tgt, [(100, truth), (100, truth)], 0.1, 0.5)
+    assert i == 0 and v == violations(src, tgt, truth, 0.1)  # ties: the first
+    assert pick(src, tgt, [(2, truth)], 0.1, 0.5) == (None, None)
+    assert pick(src, tgt, [], 0.1, 0.5) == (None, None)
+
+
+@pytest.mark.parametrize("right", [60, 40])
+def test_evaluates_sc2_row_judges_its_runner_ups_by_free_space(
+    two_scans, right, monkeypatch, tmp_path
+):
+    """sc2's winner a 40 cm slide, its runner-up the truth: with free_space_rivals evaluate's
+    sc2 row keeps the truth when it has half the slide's inliers, the slide otherwise."""
+    import importlib
+
+    ev = importlib.import_module("lahnet_rs.evaluate")
+    ransac_mod = importlib.import_module("lahnet_rs.ransac")  # lr.ransac is the function
+
+    src, tgt, truth = two_scans
+    slid = truth.copy()
+    slid[:3, 3] += [0.0, 0.0, 0.4]
+
+    def fit(t: np.ndarray, n: int) -> lr.RansacResult:
+        return lr.RansacResult(t, np.arange(200) < n, 0.01, n / 200, 1, True)
+
+    asked = []
+
+    def fake_sc2(sp, tp, corr, *, alternatives=0, **kw):
+        asked.append(alternatives)
+        return lr.Sc2Result(*vars(fit(slid, 100)).values(), alternatives=[fit(truth, right)])
+
+    monkeypatch.setattr(ransac_mod, "sc2", fake_sc2)
+    kw = dict(benchmark="3DMatch", data_root=str(tmp_path), estimator="sc2", ransac_distance=0.1)
+    cfg = ev.EvalConfig(**kw, method="fpfh", free_space_rivals=True)
+    corr = np.zeros((200, 2), np.int64)
+    got = ev._judged_sc2(src, tgt, corr, 0.1, None)
+    assert asked == [rs.FREE_SPACE_ALTERNATIVES]
+    want = truth if right >= 50 else slid
+    np.testing.assert_array_equal(got.transform, want)
+    assert int(got.inliers.sum()) == (right if right >= 50 else 100)
+    assert isinstance(got, lr.Sc2Result)
+    assert ev._estimate(cfg, src, tgt, corr, 0).transform.tolist() == want.tolist()
+
+
 def test_the_two_sided_free_space_judge():
     def reg(n: int, v: int | None):
         return SimpleNamespace(num_inliers=n, search_violations=v)
@@ -281,6 +331,13 @@ def test_free_space_is_evaluates_default_and_registers_option(tmp_path):
     assert not _parser().parse_args(ev).free_space_rivals
     assert _parser().parse_args([*ev, "--free-space-rivals"]).free_space_rivals
     kw = dict(benchmark="3DMatch", data_root=str(tmp_path), method="fpfh")
-    assert not EvalConfig(**kw).free_space_rivals
+    assert not EvalConfig(**kw).free_space_rivals  # FPFH: no search, sc2 row as published
+    on = dict(benchmark="3DMatch", data_root=str(tmp_path), method="lahnet")
+    assert EvalConfig(**on).free_space_rivals is True  # lahnet indoors: on with free space
+    assert EvalConfig(**on, free_space=False).free_space_rivals is False
+    assert EvalConfig(**on, free_space_rivals=False).free_space_rivals is False
+    assert EvalConfig(**{**on, "benchmark": "KITTI"}).free_space_rivals is False
+    assert _parser().parse_args([*ev, "--no-free-space-rivals"]).free_space_rivals is False
+    assert _parser().parse_args(["register", "a.ply", "b.ply"]).free_space_rivals is False
     with pytest.raises(ValueError, match="free_space"):
         EvalConfig(**kw, free_space=False, free_space_rivals=True)

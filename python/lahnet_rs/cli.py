@@ -347,11 +347,15 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _search_args(
-    p: argparse.ArgumentParser, default: int | None, help: str, free_space: bool
+    p: argparse.ArgumentParser,
+    default: int | None,
+    help: str,
+    free_space: bool,
+    rivals: bool | None = False,
 ) -> None:
     """--rotation-search (its default and help differ by command), --reorient, --level,
-    --search-scorer, --no-shortcut, --free-space (its default differs by command) and
-    --free-space-rivals."""
+    --search-scorer, --no-shortcut, --free-space and --free-space-rivals (their defaults
+    differ by command)."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
     p.add_argument(
         "--reorient",
@@ -390,9 +394,16 @@ def _search_args(
     )
     p.add_argument(
         "--free-space-rivals",
-        action="store_true",
+        action=argparse.BooleanOptionalAction,
+        default=rivals,
         help="with --free-space, also judge the candidates a clear coarse winner spared (with "
-        "half its coarse score) and sc2's distinct runner-up fits of every candidate",
+        "half its coarse score) and sc2's distinct runner-up fits of every candidate"
+        + (
+            ""
+            if rivals is False
+            else "; evaluate's sc2 estimate judges its runner-ups too "
+            "(default: on for lahnet on 3DMatch / 3DLoMatch with free space)"
+        ),
     )
 
 
@@ -539,6 +550,7 @@ def _parser() -> argparse.ArgumentParser:
         "yaw candidates of the source about the camera's y axis (1: off); default: "
         f"{DEFAULT_ROTATION_SEARCH} for lahnet indoors, 1 for FPFH and KITTI",
         free_space=True,  # the benchmarks' fragments and scans are in their sensors' frames
+        rivals=None,  # EvalConfig decides by method and benchmark
     )
     p.add_argument("--max-pairs", type=int, default=0)
     p.add_argument("--device")

@@ -77,7 +77,9 @@ class EvalConfig:
     # the search keeps the candidate that leaves the most free space empty (freespace.py):
     # 3DMatch fragments and KITTI scans are in their sensors' frames
     free_space: bool = True
-    free_space_rivals: bool = False  # a wider pool for it (rotation_search.search)
+    # a wider pool for it (rotation_search.search), and sc2's estimate judging its runner-ups
+    # by it (_judged_sc2); None: on for lahnet on 3DMatch / 3DLoMatch when free_space is
+    free_space_rivals: bool | None = None
     device: str | None = None
     seed: int = 0
     max_pairs: int = 0  # 0 = all
@@ -130,6 +132,9 @@ class EvalConfig:
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         check_options(self.level, self.search_scorer, "search_scorer", self.shortcut)
+        if self.free_space_rivals is None:
+            lahnet_indoor = self.method == "lahnet" and self.benchmark != "KITTI"
+            self.free_space_rivals = self.free_space is True and lahnet_indoor
         for name in ("free_space", "free_space_rivals"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {type(getattr(self, name)).__name__}")
@@ -304,7 +309,31 @@ def _estimate(cfg: EvalConfig, sp: np.ndarray, tp: np.ndarray, corr: np.ndarray,
     d = float(cfg.ransac_distance)
     if fn is ransac:
         return fn(sp, tp, corr, distance=d, max_iterations=cfg.ransac_iterations, seed=seed)
+    if cfg.free_space_rivals:
+        return _judged_sc2(sp, tp, corr, d, cfg.compat_distance)
     return fn(sp, tp, corr, distance=d, compat_distance=cfg.compat_distance)
+
+
+def _judged_sc2(
+    sp: np.ndarray, tp: np.ndarray, corr: np.ndarray, d: float, compat: float | None
+) -> Any:
+    """sc2 whose winner and runner-ups compete by the free-space rule, as the search's
+    candidates do with ``free_space_rivals`` (``sp``, ``tp``: every voxel of the two
+    clouds, in their sensors' frames)."""
+    from dataclasses import fields, replace
+
+    from .freespace import least_violating
+    from .ransac import RansacResult, sc2
+    from .rotation_search import FREE_SPACE_ALTERNATIVES, FREE_SPACE_SHARE
+
+    r = sc2(sp, tp, corr, distance=d, compat_distance=compat, alternatives=FREE_SPACE_ALTERNATIVES)
+    fits = [r, *r.alternatives]
+    i, _ = least_violating(
+        sp, tp, [(int(f.inliers.sum()), f.transform) for f in fits], d, FREE_SPACE_SHARE
+    )
+    if not i:
+        return r
+    return replace(r, **{f.name: getattr(fits[i], f.name) for f in fields(RansacResult)})
 
 
 def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str, Any]:

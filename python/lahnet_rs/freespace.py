@@ -10,6 +10,7 @@ which the estimators' inlier counts do not (docs/evaluation.md, "Free space").
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,6 +94,33 @@ def violations(
     into_t = src @ t[:3, :3].T + t[:3, 3]
     into_s = tgt @ inv[:3, :3].T + inv[:3, 3]
     return ti.in_front(into_t, margin) + si.in_front(into_s, margin)
+
+
+def least_violating(
+    source: npt.ArrayLike,
+    target: npt.ArrayLike,
+    candidates: Sequence[tuple[int, npt.ArrayLike]],
+    margin: float,
+    share: float,
+    *,
+    images: tuple[RangeImage, RangeImage] | None = None,
+) -> tuple[int | None, int | None]:
+    """The free-space rule: of the candidate estimates ``(inliers, transform)`` with at least
+    ``share`` of the most inliers (and at least 3), the index of the one whose transform
+    puts the fewest points in the other sensor's observed free space (ties: the first) and
+    its count; ``(None, None)`` when no candidate has 3 inliers."""
+    src, tgt = _finite(source, "source"), _finite(target, "target")
+    if images is None:
+        images = (RangeImage.of(src), RangeImage.of(tgt))
+    most = max((int(n) for n, _ in candidates), default=0)
+    best: tuple[int | None, int | None] = (None, None)
+    for i, (n, t) in enumerate(candidates):
+        if n < share * most or n < 3:
+            continue
+        v = violations(src, tgt, t, margin, images=images)
+        if best[1] is None or v < best[1]:
+            best = (i, v)
+    return best
 
 
 def _finite(points: npt.ArrayLike, name: str) -> npt.NDArray[np.float32]:

@@ -471,21 +471,14 @@ def _least_free_space(
     """Of the tracks with at least ``FREE_SPACE_SHARE`` of the most inliers, the one with the
     fewest free-space violations (ties: the first) and that count; the first track and None
     when no estimate has 3 inliers."""
-    from .freespace import RangeImage, violations
+    from .freespace import least_violating
     from .geometry import voxel_downsample
 
     pool = [u for t in pool for u in (t, *_runner_ups(t))]
     sv = voxel_downsample(src, voxel_size)
-    images = (RangeImage.of(sv), RangeImage.of(tgt))
-    most = max(t.scored.count for t in pool)
-    best: tuple[_Track, int] | None = None
-    for t in pool:
-        if t.scored.count < FREE_SPACE_SHARE * most or t.scored.count < 3:
-            continue
-        v = violations(sv, tgt, unturned(t.scored.transform, t.rot), margin, images=images)
-        if best is None or v < best[1]:
-            best = (t, v)
-    return best if best is not None else (pool[0], None)
+    cands = [(t.scored.count, unturned(t.scored.transform, t.rot)) for t in pool]
+    i, v = least_violating(sv, tgt, cands, margin, FREE_SPACE_SHARE)
+    return (pool[0], None) if i is None else (pool[i], v)
 
 
 def _runner_ups(t: _Track) -> list[_Track]:
