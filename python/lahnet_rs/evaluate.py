@@ -131,15 +131,17 @@ class EvalConfig:
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
-        check_options(self.level, self.search_scorer, "search_scorer", self.shortcut)
         if self.free_space_rivals is None:
             lahnet_indoor = self.method == "lahnet" and self.benchmark != "KITTI"
             self.free_space_rivals = self.free_space is True and lahnet_indoor
-        for name in ("free_space", "free_space_rivals"):
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"{name} must be a bool, got {type(getattr(self, name)).__name__}")
-        if self.free_space_rivals and not self.free_space:
-            raise ValueError("free_space_rivals widens the free-space pool: it needs free_space")
+        check_options(
+            self.level,
+            self.search_scorer,
+            "search_scorer",
+            self.shortcut,
+            self.free_space,
+            self.free_space_rivals,
+        )
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
@@ -320,10 +322,8 @@ def _judged_sc2(
     """sc2 whose winner and runner-ups compete by the free-space rule, as the search's
     candidates do with ``free_space_rivals`` (``sp``, ``tp``: every voxel of the two
     clouds, in their sensors' frames)."""
-    from dataclasses import fields, replace
-
     from .freespace import least_violating
-    from .ransac import RansacResult, sc2
+    from .ransac import sc2
     from .rotation_search import FREE_SPACE_ALTERNATIVES, FREE_SPACE_SHARE
 
     r = sc2(sp, tp, corr, distance=d, compat_distance=compat, alternatives=FREE_SPACE_ALTERNATIVES)
@@ -331,9 +331,7 @@ def _judged_sc2(
     i, _ = least_violating(
         sp, tp, [(int(f.inliers.sum()), f.transform) for f in fits], d, FREE_SPACE_SHARE
     )
-    if not i:
-        return r
-    return replace(r, **{f.name: getattr(fits[i], f.name) for f in fields(RansacResult)})
+    return r.with_fit(fits[i]) if i else r
 
 
 def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str, Any]:

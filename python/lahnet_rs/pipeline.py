@@ -27,6 +27,7 @@ from .rotation_search import (
     DEFAULT_SCORER,
     FREE_SPACE_SHARE,
     SearchResult,
+    check_options,
     search,
     unturned,
 )
@@ -326,16 +327,9 @@ def register(
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
-    flags = (
-        ("two_sided", two_sided),
-        ("free_space", free_space),
-        ("free_space_rivals", free_space_rivals),
-    )
-    for name, flag in flags:
-        if not isinstance(flag, bool):
-            raise TypeError(f"{name} must be True or False, got {flag!r}")
-    if free_space_rivals and not free_space:
-        raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
+    if not isinstance(two_sided, bool):
+        raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
+    check_options(level, search_scorer, "search_scorer", shortcut, free_space, free_space_rivals)
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -89,6 +89,12 @@ class Sc2Result(RansacResult):
     consensus: list[list[int]] = field(default_factory=list)
     best: int | None = None
     alternatives: list[RansacResult] = field(default_factory=list)
+
+    def with_fit(self, fit: RansacResult) -> Sc2Result:
+        """This result with another fit's transform, inliers and scores (one of its
+        ``alternatives``, say), and no alternatives of its own."""
+        own = {f.name: getattr(fit, f.name) for f in fields(RansacResult)}
+        return replace(self, **own, alternatives=[])
 
 
 def sc2(

@@ -12,15 +12,16 @@ docs/evaluation.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ._validate import integer
-from .ransac import RansacResult, Sc2Result
+from .ransac import Sc2Result
 
 if TYPE_CHECKING:
+    from .ransac import RansacResult
     from .up import Up
 
 #: Candidates of ``register`` and ``lahnet evaluate`` (indoors): 30° yaw steps, so some
@@ -83,15 +84,28 @@ FREE_SPACE_ALTERNATIVES = 5
 
 
 def check_options(
-    level: Any, scorer: Any, scorer_name: str = "scorer", shortcut: Any = True
+    level: Any,
+    scorer: Any,
+    scorer_name: str = "scorer",
+    shortcut: Any = True,
+    free_space: Any = False,
+    free_space_rivals: Any = False,
 ) -> None:
-    """Refuses a ``level`` or ``shortcut`` that is not a bool and an unknown scorer
-    (``scorer_name``: the caller's name for it, for the message)."""
-    for name, flag in (("level", level), ("shortcut", shortcut)):
+    """Refuses a flag that is not a bool, an unknown scorer (``scorer_name``: the caller's
+    name for it, for the message) and ``free_space_rivals`` without ``free_space``."""
+    flags = (
+        ("level", level),
+        ("shortcut", shortcut),
+        ("free_space", free_space),
+        ("free_space_rivals", free_space_rivals),
+    )
+    for name, flag in flags:
         if not isinstance(flag, bool):
             raise TypeError(f"{name} must be a bool, got {type(flag).__name__}")
     if scorer not in SCORERS:
         raise ValueError(f"{scorer_name} must be one of {', '.join(SCORERS)}, got {scorer!r}")
+    if free_space_rivals and not free_space:
+        raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
 
 
 @dataclass(frozen=True, eq=False)  # compared by identity: fields hold arrays
@@ -408,12 +422,7 @@ def search(
 
     if device is not None:
         model = model.to(as_device(device))
-    check_options(level, scorer, shortcut=shortcut)
-    for name, flag in (("free_space", free_space), ("free_space_rivals", free_space_rivals)):
-        if not isinstance(flag, bool):
-            raise TypeError(f"{name} must be a bool, got {type(flag).__name__}")
-    if free_space_rivals and not free_space:
-        raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
+    check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -474,7 +483,10 @@ def _least_free_space(
     from .freespace import least_violating
     from .geometry import voxel_downsample
 
-    pool = [u for t in pool for u in (t, *_runner_ups(t))]
+    firsts: dict[int, _Track] = {}  # a track not re-oriented shares its candidate's score
+    for t in pool:
+        firsts.setdefault(id(t.scored), t)
+    pool = [u for t in firsts.values() for u in (t, *_runner_ups(t))]
     sv = voxel_downsample(src, voxel_size)
     cands = [(t.scored.count, unturned(t.scored.transform, t.rot)) for t in pool]
     i, v = least_violating(sv, tgt, cands, margin, FREE_SPACE_SHARE)
@@ -489,9 +501,7 @@ def _runner_ups(t: _Track) -> list[_Track]:
         return []
     out = []
     for a in res.alternatives:
-        fit = {f.name: getattr(a, f.name) for f in fields(RansacResult)}
-        est = replace(res, **fit, alternatives=[])
-        scored = replace(t.scored, count=int(a.inliers.sum()), result=est)
+        scored = replace(t.scored, count=int(a.inliers.sum()), result=res.with_fit(a))
         out.append(replace(t, scored=scored, history=[]))
     return out
 
