@@ -120,3 +120,16 @@ def test_split_mixes_dev_train_with_other_folders(dev_root, tmp_path):
     assert len(items) == 232 + 2 + 30 + 1  # the split keeps other scenes whole
     assert not any(is_dev_val(f) for f in files)
     assert any(f.parent.name.startswith("synth-3") for f in files)
+
+
+def test_real_fragment_pth_reads():
+    """A dev fragment in Predator's layout: a legacy (pre-1.6) pickle of a float64 array,
+    which torch's own weights_only loader refuses (lahnet_rs.legacy_pth reads it)."""
+    import lahnet_rs as lr
+
+    path = DEV / DEV_SCENE / "cloud_bin_7.pth"
+    if not path.is_file():
+        pytest.skip(f"real dev fragments not found at {path.parent}")
+    pts = lr.read_points(path)
+    assert pts.shape == (16649, 3) and pts.dtype == np.float32 and np.isfinite(pts).all()
+    assert 0.5 < float(np.ptp(pts, axis=0).max()) < 10  # metres, a room-sized fragment

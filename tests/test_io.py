@@ -153,6 +153,47 @@ def test_pth_tensors_arrays_dicts_and_refusal(tmp_path, rng):
         lr.read_points(tmp_path / "g.pth")
 
 
+def test_legacy_pth_without_unpickling(tmp_path, rng):
+    """Pre-1.6 ``.pth`` files (Predator's 3DMatch fragments), which torch refuses under
+    ``weights_only=True``: arrays, tensors (strided too) and dicts, read by lahnet's own
+    restricted reader; a global outside the allow-list or a cut file is a ValueError."""
+    import os
+
+    import torch
+
+    pts = rng.normal(size=(20, 3)).astype(np.float32)
+    wide = torch.from_numpy(rng.normal(size=(20, 6)))
+    objs = {
+        "t.pth": torch.from_numpy(pts),
+        "a.pth": pts.astype(np.float64),
+        "d.pth": {"pcd": pts, "colors": np.zeros((20, 3))},
+        "s.pth": {"points": wide[:, ::2]},
+    }
+    for name, obj in objs.items():
+        torch.save(obj, tmp_path / name, _use_new_zipfile_serialization=False)
+        assert (tmp_path / name).read_bytes()[:2] == b"\x80\x02"
+    for name in ("t.pth", "a.pth", "d.pth"):
+        np.testing.assert_allclose(lr.read_points(tmp_path / name), pts, rtol=1e-6)
+    np.testing.assert_array_equal(
+        lr.read_points(tmp_path / "s.pth"), wide[:, ::2].numpy().astype(np.float32)
+    )
+    marker = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.mkdir, (str(marker),))
+
+    torch.save(Evil(), tmp_path / "evil.pth", _use_new_zipfile_serialization=False)
+    with pytest.raises(ValueError, match=r"evil\.pth.*refusing.*mkdir"):
+        lr.read_points(tmp_path / "evil.pth")
+    assert not marker.exists()
+    data = (tmp_path / "t.pth").read_bytes()
+    for cut in (len(data) - 4, len(data) // 2, 10):
+        (tmp_path / "cut.pth").write_bytes(data[:cut])
+        with pytest.raises(ValueError, match=r"cut\.pth"):
+            lr.read_points(tmp_path / "cut.pth")
+
+
 def test_write_points_round_trips(tmp_path, rng):
     from lahnet_rs.io import write_points
 

@@ -2,7 +2,8 @@
 
 Formats: PLY (ascii and binary, via plyfile), PCD (ascii, binary and binary_compressed),
 ``.npy``, ``.npz`` (``pcd`` as in FCGF's 3DMatch files, ``points`` or ``xyz``), ``.pth``
-(a tensor, an array, or a dict with one of those keys; loaded with ``weights_only=True``),
+(a tensor, an array, or a dict with one of those keys; zip files loaded with
+``weights_only=True``, legacy ones by a reader that allows only arrays and tensors),
 and KITTI velodyne ``.bin`` (float32 x, y, z, reflectance).
 
 Every reader returns (N, 3) float32 metres or raises ``ValueError`` naming the file and
@@ -11,6 +12,7 @@ the problem; a truncated or corrupt file never yields partial data.
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
@@ -210,15 +212,31 @@ def _numpy_globals() -> list:
 
 def read_pth(path: PathLike) -> npt.NDArray[np.float32]:
     """A ``.pth`` holding a tensor or array (N, >=3), or a dict with ``points``/``pcd``/``xyz``
-    (Predator's and GeoTransformer's 3DMatch files); never unpickles arbitrary objects."""
+    (Predator's and GeoTransformer's 3DMatch files); never unpickles arbitrary objects.
+
+    Zip-format files go through ``torch.load(weights_only=True)``; legacy (pre-1.6) files,
+    which torch no longer loads that way, through :mod:`lahnet_rs.legacy_pth`."""
     import pickle
 
-    import torch
+    from . import legacy_pth
 
     path = Path(path)
     try:
-        with torch.serialization.safe_globals(_numpy_globals()):
-            obj = torch.load(path, map_location="cpu", weights_only=True)
+        data = path.read_bytes()
+        if data[:4] == b"PK\x03\x04":
+            import torch
+
+            with torch.serialization.safe_globals(_numpy_globals()):
+                obj = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+            if isinstance(obj, torch.Tensor):
+                obj = obj.detach().cpu().numpy()
+            elif isinstance(obj, dict):
+                obj = {
+                    k: v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v
+                    for k, v in obj.items()
+                }
+        else:
+            obj = legacy_pth.load(data)
     except (RuntimeError, pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
         raise ValueError(f"{path}: not a readable .pth point cloud ({e})") from None
     if isinstance(obj, dict):
@@ -226,8 +244,6 @@ def read_pth(path: PathLike) -> npt.NDArray[np.float32]:
         if key is None:
             raise ValueError(f"{path}: dict has no 'points', 'pcd' or 'xyz' (has {list(obj)})")
         obj = obj[key]
-    if isinstance(obj, torch.Tensor):
-        obj = obj.detach().cpu().numpy()
     if not isinstance(obj, np.ndarray):
         raise ValueError(f"{path}: holds a {type(obj).__name__}, not a tensor or array")
     return _as_points(obj, path, "array")
