@@ -48,8 +48,21 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "cd05both": ("both", {"compat_distance": 0.05}),
     "top2": ("top2", {}),
     "both": ("both", {}),
+    "judged-both": ("both", {"judged": True}),
+    "judged-top2": ("top2", {"judged": True}),
     "pick": ("pick", {}),
 }
+
+
+def variant(name: str) -> tuple[str, dict[str, Any]]:
+    """A named variant, or ``[judged-]topK``: the K nearest target features of every
+    sampled source point (judged as lahnet evaluate's sc2 estimate with rivals)."""
+    if name in VARIANTS:
+        return VARIANTS[name]
+    judged, _, top = name.rpartition("-")
+    if top.startswith("top") and top[3:].isdigit() and judged in ("", "judged"):
+        return top, {"judged": True} if judged else {}
+    raise SystemExit(f"unknown variant {name!r} (have {', '.join(VARIANTS)}, [judged-]topK)")
 
 
 def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
@@ -59,10 +72,11 @@ def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
         return lr.mutual_matches(sf, tf, mutual=False)
     if mode == "both":
         return lr.two_way_matches(sf, tf)
-    if mode == "top2":  # the two nearest target features of every source point
+    if mode.startswith("top"):  # the k nearest target features of every source point
+        k = min(int(mode[3:]), len(tf))
         d = (sf**2).sum(1)[:, None] + (tf**2).sum(1)[None] - 2 * sf @ tf.T
-        nn = np.argpartition(d, 2, axis=1)[:, :2]
-        src = np.repeat(np.arange(len(sf)), 2)
+        nn = np.argpartition(d, k - 1, axis=1)[:, :k]
+        src = np.repeat(np.arange(len(sf)), k)
         return np.stack([src, nn.reshape(-1)], 1).astype(np.int64)
     raise ValueError(mode)
 
@@ -137,7 +151,7 @@ def main() -> None:
         si = rng.choice(len(sp), min(n, len(sp)), replace=False)
         ti = rng.choice(len(tp), min(n, len(tp)), replace=False)
         for v in names:
-            mode, kw = VARIANTS[v]
+            mode, kw = variant(v)
             modes = ("all", "mutual") if mode == "pick" else (mode,)
             cs = [_sampled(correspondences(sf[si], tf[ti], m), si, ti) for m in modes]
             d, seed = float(cfg.ransac_distance), cfg.seed + pair.key

@@ -176,8 +176,10 @@ def test_backends_agree_on_a_real_sized_cloud(backend) -> None:
             out = sparse_conv(xx, ww, kmap, transpose=tr)
             out.square().sum().backward()
             res[b] = (out.detach(), xx.grad, ww.grad)
+        # float32 sums of thousands of terms: an element's rounding error scales with the
+        # tensor's magnitude (weight gradients reach 1e4 here), not with the element's own.
         for a, b in zip(res["torch"], res["rust"], strict=True):
-            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-3)
+            torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(a.abs().max()))
 
 
 def test_rust_backend_refuses_what_it_cannot_run(backend) -> None:
