@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 import lahnet_rs as lr
-from lahnet_rs.evaluate import EvalConfig, _sampled, benchmark_pairs
+from lahnet_rs.evaluate import EvalConfig, _sampled, benchmark_pairs, top_k
 from lahnet_rs.metrics import rmse_3dmatch
 
 # name -> (correspondence mode, sc2 keyword overrides); distances in metres at 5 cm voxels.
@@ -50,6 +50,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "both": ("both", {}),
     "judged-both": ("both", {"judged": True}),
     "judged-top2": ("top2", {"judged": True}),
+    # lahnet evaluate's estimate with --estimate-on top
+    "judged-top": ("top", {"judged": True}),
     "pick": ("pick", {}),
 }
 
@@ -72,12 +74,10 @@ def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
         return lr.mutual_matches(sf, tf, mutual=False)
     if mode == "both":
         return lr.two_way_matches(sf, tf)
+    if mode == "top":  # lahnet evaluate --estimate-on top: top_k(n) nearest per point
+        return lr.top_k_matches(sf, tf, top_k(len(sf)))
     if mode.startswith("top"):  # the k nearest target features of every source point
-        k = min(int(mode[3:]), len(tf))
-        d = (sf**2).sum(1)[:, None] + (tf**2).sum(1)[None] - 2 * sf @ tf.T
-        nn = np.argpartition(d, k - 1, axis=1)[:, :k]
-        src = np.repeat(np.arange(len(sf)), k)
-        return np.stack([src, nn.reshape(-1)], 1).astype(np.int64)
+        return lr.top_k_matches(sf, tf, int(mode[3:]))
     raise ValueError(mode)
 
 

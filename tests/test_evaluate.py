@@ -172,6 +172,41 @@ def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -
         assert x["est_inliers"] == int(r.inliers.sum())
 
 
+def test_estimate_on_top_gives_sc2_each_points_nearest_features(setup, tmp_path: Path) -> None:
+    """--estimate-on top: every sampled source point's top_k(n) nearest target features
+    (3, or fewer where n is large), judged by free space as the default sc2 estimate."""
+    from lahnet_rs.evaluate import _judged_sc2, top_k
+
+    assert [top_k(n) for n in (250, 1000, 2500, 3333, 3334, 5000, 10_000, 20_000)] == [
+        3,
+        3,
+        3,
+        3,
+        3,
+        2,
+        1,
+        1,
+    ]
+    bench, weights = setup
+    out = tmp_path / "top"
+    c = cfg(bench, weights, out, estimator="sc2", estimate_on="top")
+    assert c.free_space_rivals
+    evaluate(c, progress=False)
+    for f in sorted((out / "pairs").glob("*.json")):
+        row = json.loads(f.read_text())
+        x = row["n"]["800"]
+        sp, sf, tp, tf, si, ti = _cached_sample(out, row["key"])
+        m = lr.top_k_matches(sf[si], tf[ti], 3)
+        assert (m[::3] == lr.mutual_matches(sf[si], tf[ti], mutual=False)).all()
+        m = np.stack([si[m[:, 0]], ti[m[:, 1]]], 1)
+        r = _judged_sc2(sp, tp, m, 0.16, None)
+        np.testing.assert_allclose(x["transform"], r.transform)
+        assert x["corr_top"] == len(m) == 3 * len(si)
+        assert x["est_inliers"] == int(r.inliers.sum())
+    with pytest.raises(ValueError, match="mutual, all, both or top"):
+        cfg(bench, weights, out, estimator="sc2", estimate_on="top3")
+
+
 def test_sc2_sweep_reproduces_the_runner(setup, tmp_path: Path) -> None:
     """scripts/sc2_sweep.py re-samples the cached features as the runner does: its
     "judged" setting's RR (free-space judged runner-ups, the runner's default for lahnet)

@@ -91,3 +91,34 @@ def test_two_way_bad_and_empty_input():
     with pytest.raises(TypeError):
         lr.two_way_matches(a, np.ones((2, 8), complex))
     assert lr.two_way_matches(np.zeros((0, 8)), a).shape == (0, 2)
+
+
+@pytest.mark.parametrize(
+    ("n", "m", "dim", "k"), [(300, 257, 32, 3), (64, 1000, 8, 2), (5, 3, 1, 4)]
+)
+def test_top_k_equals_a_stable_sort_of_the_exact_distances(rng, n, m, dim, k):
+    """Ties are common on a coarse grid: they go to the lowest target index."""
+    a = rng.integers(0, 3, size=(n, dim)).astype(np.float32)
+    b = rng.integers(0, 3, size=(m, dim)).astype(np.float32)
+    d = ((a[:, None, :] - b[None]) ** 2).sum(-1)  # small integers: exact in any order
+    kk = min(k, m)
+    want = np.argsort(d, axis=1, kind="stable")[:, :kk]
+    got = lr.top_k_matches(a, b, k)
+    assert got.dtype == np.int64 and got.shape == (n * kk, 2)
+    np.testing.assert_array_equal(got[:, 0], np.repeat(np.arange(n), kk))
+    np.testing.assert_array_equal(got[:, 1].reshape(n, kk), want)
+    np.testing.assert_array_equal(got[::kk], brute_matches(a, b, False))
+
+
+def test_top_k_bad_and_empty_input():
+    a = np.zeros((4, 8), np.float32)
+    with pytest.raises(ValueError, match="dimensions differ"):
+        lr.top_k_matches(a, np.zeros((4, 7)), 2)
+    with pytest.raises(ValueError, match="NaN"):
+        lr.top_k_matches(a, np.full((2, 8), np.nan), 2)
+    with pytest.raises(ValueError, match="k"):
+        lr.top_k_matches(a, a, 0)
+    with pytest.raises(TypeError):
+        lr.top_k_matches(a, a, 1.5)
+    assert lr.top_k_matches(np.zeros((0, 8)), a, 3).shape == (0, 2)
+    assert lr.top_k_matches(a, np.zeros((0, 8)), 3).shape == (0, 2)

@@ -11,7 +11,14 @@ from typing import Any
 
 from . import freespace, gtlog, metrics, up
 from ._native import LahnetError, __version__
-from .correspond import knn, mutual_matches, overlap_ratio, radius_pairs, two_way_matches
+from .correspond import (
+    knn,
+    mutual_matches,
+    overlap_ratio,
+    radius_pairs,
+    top_k_matches,
+    two_way_matches,
+)
 from .geometry import (
     DEFAULT_SCHEME,
     SCHEMES,
@@ -66,6 +73,7 @@ __all__ = [
     "register",
     "sc2",
     "set_num_threads",
+    "top_k_matches",
     "two_way_matches",
     "up",
     "voxel_downsample",

@@ -86,6 +86,19 @@ def two_way_matches(feat_src: Any, feat_tgt: Any) -> npt.NDArray[np.int64]:
     return np.unique(np.concatenate([fwd, bwd]), axis=0).astype(np.int64, copy=False)
 
 
+def top_k_matches(feat_src: Any, feat_tgt: Any, k: int) -> npt.NDArray[np.int64]:
+    """(N * min(k, M), 2) int64 pairs ``(i_src, j_tgt)``: the ``k`` nearest target features
+    of every source row, row by row, nearest first. The distance and tie order are those of
+    :func:`mutual_matches` (exact, lowest index first), so each row's first pair is its
+    ``mutual=False`` match. With few sampled points the true match is often a source's
+    second or third nearest feature (docs/estimation.md, "Top-k matches")."""
+    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    k = integer(k, "k", minimum=1, maximum=1 << 16)
+    return _native.top_k_matches(a, b, k)
+
+
 def knn(
     points: Any, queries: Any, k: int = 1
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]:

@@ -30,7 +30,7 @@ import numpy as np
 
 from ._progress import progress_bar
 from ._validate import integer, positive_float
-from .correspond import mutual_matches, two_way_matches
+from .correspond import mutual_matches, top_k_matches, two_way_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
 from .rotation_search import (
@@ -43,8 +43,17 @@ from .rotation_search import (
 
 NUM_POINTS = (5000, 2500, 1000, 500, 250)
 # The estimator's correspondences: mutual nearest features, every sampled source point's
-# nearest target feature, or those and every target point's nearest source (two-way).
-ESTIMATE_ON = ("mutual", "all", "both")
+# nearest target feature, those and every target point's nearest source (two-way), or every
+# sampled source point's top_k(n) nearest target features (top).
+ESTIMATE_ON = ("mutual", "all", "both", "top")
+# "top": 3 nearest features per source point, fewer where n is large, so that sc2 (whose
+# cost grows with K^2) gets at most TOP_K_BUDGET correspondences: 2 at 5000 points.
+TOP_K, TOP_K_BUDGET = 3, 10_000
+
+
+def top_k(n: int) -> int:
+    """Target features per source point with ``estimate_on="top"``, for n sampled points."""
+    return max(1, min(TOP_K, -(-TOP_K_BUDGET // max(n, 1))))
 
 
 @dataclass
@@ -104,7 +113,9 @@ class EvalConfig:
             raise ValueError("data_root is required (or a dev split, which defaults it)")
         estimator(self.estimator)  # known name
         if self.estimate_on not in ESTIMATE_ON:
-            raise ValueError(f"estimate_on must be mutual, all or both, got {self.estimate_on!r}")
+            raise ValueError(
+                f"estimate_on must be mutual, all, both or top, got {self.estimate_on!r}"
+            )
         if self.compat_distance is not None:
             if self.estimator != "sc2":
                 raise ValueError("compat_distance applies to the sc2 estimator only")
@@ -367,6 +378,9 @@ def evaluate_pair(cfg: EvalConfig, pair: EvalPair, feats: Features) -> dict[str,
         if cfg.estimate_on == "both":
             est_corr = _sampled(two_way_matches(sf[si], tf[ti]), si, ti)
             res["corr_both"] = len(est_corr)
+        elif cfg.estimate_on == "top":
+            est_corr = _sampled(top_k_matches(sf[si], tf[ti], top_k(len(si))), si, ti)
+            res["corr_top"] = len(est_corr)
         est = np.eye(4)
         res["est_inliers"], res["est_fitness"] = 0, 0.0
         if len(est_corr) >= 3:

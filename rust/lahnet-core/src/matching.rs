@@ -822,6 +822,73 @@ pub fn matches(src: &Features, tgt: &Features, mutual: bool) -> Result<Vec<[u32;
         .collect())
 }
 
+/// The `k` nearest targets of every source row as `(source, target)` pairs, row by row,
+/// nearest first; ties go to the lowest target index (the brute-force order, exact as
+/// [`nearest_both_direct`]). Rows get `min(k, targets)` pairs. Direct sums on every pair:
+/// O(N M D) time, O(M) memory per task.
+pub fn nearest_k(src: &Features, tgt: &Features, k: usize) -> Result<Vec<[u32; 2]>> {
+    if src.dim != tgt.dim {
+        return invalid(format!(
+            "feature dimensions differ: {} vs {}",
+            src.dim, tgt.dim
+        ));
+    }
+    if k == 0 {
+        return invalid("k must be at least 1");
+    }
+    if src.len() > u32::MAX as usize || tgt.len() > u32::MAX as usize {
+        return invalid("at most 2^32 - 1 features per side are supported");
+    }
+    let (n, m) = (src.len(), tgt.len());
+    let k = k.min(m);
+    if n == 0 || k == 0 {
+        return Ok(vec![]);
+    }
+    let tgt_t = Transposed::new(tgt);
+    let mut out = vec![[0u32; 2]; n * k];
+    out.par_chunks_mut(SLAB * k)
+        .enumerate()
+        .for_each(|(s, chunk)| k_slab(src, &tgt_t, m, s * SLAB, k, chunk));
+    Ok(out)
+}
+
+/// `k` nearest targets of the rows from `first` on, written into `out` (`k` per row).
+fn k_slab(
+    src: &Features,
+    tgt: &Transposed,
+    m: usize,
+    first: usize,
+    k: usize,
+    out: &mut [[u32; 2]],
+) {
+    let padded = tgt.groups.len() / (tgt.dim * LANES);
+    let mut dist = vec![0.0f32; padded * LANES];
+    let mut best: Vec<(f32, u32)> = Vec::with_capacity(k + 1);
+    for (r, slot) in out.chunks_mut(k).enumerate() {
+        let i = first + r;
+        let a = src.row(i);
+        for g0 in (0..padded).step_by(GROUPS) {
+            let d = group_dist(a, tgt.groups_from(g0), tgt.dim);
+            for (q, dq) in d.iter().enumerate() {
+                dist[(g0 + q) * LANES..(g0 + q + 1) * LANES].copy_from_slice(dq);
+            }
+        }
+        best.clear();
+        for (j, &d) in dist[..m].iter().enumerate() {
+            // Ascending j: a later target displaces an entry only when strictly closer.
+            if best.len() < k || d < best[k - 1].0 {
+                let at = best.partition_point(|&(b, _)| b <= d);
+                best.insert(at, (d, j as u32));
+                best.truncate(k);
+            }
+        }
+        // NaN-free inputs give k finite-or-inf entries; an all-inf row keeps the first k.
+        for (o, &(_, j)) in slot.iter_mut().zip(&best) {
+            *o = [i as u32, j];
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -845,6 +912,49 @@ mod tests {
                 best.1
             })
             .collect()
+    }
+
+    #[test]
+    fn nearest_k_equals_a_sorted_brute_force() {
+        let mut rng = SplitMix64::new(7);
+        for &(n, m, dim, k) in &[
+            (37, 53, 32, 3),
+            (100, 9, 3, 4),
+            (5, 2, 1, 3),
+            (70, 200, 7, 1),
+        ] {
+            // A coarse grid makes equal distances common: ties must go to the lowest index.
+            let a: Vec<f32> = (0..n * dim).map(|_| (rng.next_u64() % 5) as f32).collect();
+            let b: Vec<f32> = (0..m * dim).map(|_| (rng.next_u64() % 5) as f32).collect();
+            let (fa, fb) = (
+                Features::new(&a, dim).unwrap(),
+                Features::new(&b, dim).unwrap(),
+            );
+            let got = nearest_k(&fa, &fb, k).unwrap();
+            let kk = k.min(m);
+            assert_eq!(got.len(), n * kk);
+            for i in 0..n {
+                let mut all: Vec<(f32, u32)> = (0..m)
+                    .map(|j| (exact(fa.row(i), fb.row(j)), j as u32))
+                    .collect();
+                all.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+                let want: Vec<[u32; 2]> = all[..kk].iter().map(|&(_, j)| [i as u32, j]).collect();
+                assert_eq!(&got[i * kk..(i + 1) * kk], &want[..], "n={n} m={m} row {i}");
+            }
+            // The first of every row is the nearest neighbour of `matches`.
+            let nn = matches(&fa, &fb, false).unwrap();
+            for i in 0..n {
+                assert_eq!(got[i * kk], nn[i]);
+            }
+        }
+        let a = [0.0f32; 4];
+        let f = Features::new(&a, 2).unwrap();
+        assert!(nearest_k(&f, &f, 0).is_err());
+        let g = Features::new(&a, 1).unwrap();
+        assert!(nearest_k(&f, &g, 1).is_err());
+        assert!(nearest_k(&f, &Features::new(&[], 2).unwrap(), 2)
+            .unwrap()
+            .is_empty());
     }
 
     #[test]

@@ -71,6 +71,23 @@ pub fn mutual_matches<'py>(
     pairs_out(py, out)
 }
 
+/// The `k` nearest targets of every source row in feature space: `(N min(k, M), 2)` pairs.
+#[pyfunction]
+pub fn top_k_matches<'py>(
+    py: Python<'py>,
+    feat_src: PyReadonlyArray2<'py, f32>,
+    feat_tgt: PyReadonlyArray2<'py, f32>,
+    k: usize,
+) -> PyResult<Bound<'py, PyArray2<i64>>> {
+    let (a, da) = features(&feat_src, "feat_src")?;
+    let (b, db) = features(&feat_tgt, "feat_tgt")?;
+    let out = run(py, move || {
+        let (fa, fb) = (Features::new(&a, da)?, Features::new(&b, db)?);
+        matching::nearest_k(&fa, &fb, k)
+    })?;
+    pairs_out(py, out)
+}
+
 type KnnOut<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray2<i64>>);
 
 /// k nearest points of every query: `(distances (Q, k) f32, indices (Q, k) i64)`.

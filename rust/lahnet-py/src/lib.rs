@@ -45,7 +45,9 @@ mod _native {
     use pyo3::prelude::*;
 
     #[pymodule_export]
-    use super::estimation::{icp, knn, mutual_matches, overlap_ratio, radius_pairs, ransac, sc2};
+    use super::estimation::{
+        icp, knn, mutual_matches, overlap_ratio, radius_pairs, ransac, sc2, top_k_matches,
+    };
     #[pymodule_export]
     use super::geometry::{
         lsh_projections, lzf_decompress, partition, random_frame, schemes, voxel_downsample,
