@@ -173,8 +173,8 @@ def test_estimate_on_both_gives_sc2_the_two_way_matches(setup, tmp_path: Path) -
 
 
 def test_estimate_on_top_gives_sc2_each_points_nearest_features(setup, tmp_path: Path) -> None:
-    """--estimate-on top: every sampled source point's top_k(n) nearest target features
-    (3, or fewer where n is large), judged by free space as the default sc2 estimate."""
+    """--estimate-on top, sc2's default for lahnet indoors: every sampled source point's
+    top_k(n) nearest target features (3, or fewer where n is large), judged by free space."""
     from lahnet_rs.evaluate import _judged_sc2, top_k
 
     assert [top_k(n) for n in (250, 1000, 2500, 3333, 3334, 5000, 10_000, 20_000)] == [
@@ -189,8 +189,12 @@ def test_estimate_on_top_gives_sc2_each_points_nearest_features(setup, tmp_path:
     ]
     bench, weights = setup
     out = tmp_path / "top"
-    c = cfg(bench, weights, out, estimator="sc2", estimate_on="top")
-    assert c.free_space_rivals
+    c = cfg(bench, weights, out, estimator="sc2")  # top is sc2's default with the rivals
+    assert c.free_space_rivals and c.estimate_on == "top"
+    assert cfg(bench, weights, out, estimator="sc2", free_space_rivals=False).estimate_on == (
+        "mutual"
+    )
+    assert cfg(bench, weights, out).estimate_on == "mutual"  # RANSAC: the published protocol
     evaluate(c, progress=False)
     for f in sorted((out / "pairs").glob("*.json")):
         row = json.loads(f.read_text())

@@ -520,11 +520,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--estimate-on",
         choices=("mutual", "all", "both", "top"),
-        default="mutual",
         help="correspondences given to the estimator: mutual nearest features, every "
         "sampled source point's nearest target feature (SC2-PCR's input), those and "
         "every target point's nearest source feature (two-way), or every sampled source "
-        "point's 3 nearest target features (2 at 5000 points: at most 10 000; top)",
+        "point's 3 nearest target features (2 at 5000 points: at most 10 000; top). "
+        "Default: top for sc2 with the free-space rivals (lahnet indoors), else mutual",
     )
     p.add_argument(
         "--compat-distance",

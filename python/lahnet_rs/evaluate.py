@@ -74,7 +74,9 @@ class EvalConfig:
     missing: str = "error"
     split: str | None = None  # dev-train | dev-val: the dev scene's fragments (devsplit.py)
     estimator: str = "ransac"  # ransac | sc2
-    estimate_on: str = "mutual"  # mutual | all | both: the correspondences the estimator gets
+    # mutual | all | both | top: the correspondences the estimator gets; None: top for sc2
+    # with free_space_rivals (lahnet indoors), else mutual (the published protocol)
+    estimate_on: str | None = None
     compat_distance: float | None = None  # sc2's compatibility threshold (None: its default)
     # Test-time rotation search (rotation_search.py): yaw candidates of the source about the
     # camera's y axis; default 12 for lahnet indoors, 1 (off) for FPFH and KITTI.
@@ -112,10 +114,6 @@ class EvalConfig:
         if not self.data_root:
             raise ValueError("data_root is required (or a dev split, which defaults it)")
         estimator(self.estimator)  # known name
-        if self.estimate_on not in ESTIMATE_ON:
-            raise ValueError(
-                f"estimate_on must be mutual, all, both or top, got {self.estimate_on!r}"
-            )
         if self.compat_distance is not None:
             if self.estimator != "sc2":
                 raise ValueError("compat_distance applies to the sc2 estimator only")
@@ -153,6 +151,13 @@ class EvalConfig:
             self.free_space,
             self.free_space_rivals,
         )
+        if self.estimate_on is None:  # after free_space_rivals: sc2's judged estimate
+            judged = self.estimator == "sc2" and self.free_space_rivals
+            self.estimate_on = "top" if judged else "mutual"
+        if self.estimate_on not in ESTIMATE_ON:
+            raise ValueError(
+                f"estimate_on must be mutual, all, both or top, got {self.estimate_on!r}"
+            )
         self.num_points = tuple(int(v) for v in self.num_points)
 
 
