@@ -57,12 +57,14 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 
 
 def variant(name: str) -> tuple[str, dict[str, Any]]:
-    """A named variant, or ``[judged-]topK``: the K nearest target features of every
-    sampled source point (judged as lahnet evaluate's sc2 estimate with rivals)."""
+    """A named variant, or ``[judged-][b]topK``: the K nearest target features of every
+    sampled source point (``b``: and the K nearest source features of every target point),
+    judged as lahnet evaluate's sc2 estimate with rivals."""
     if name in VARIANTS:
         return VARIANTS[name]
     judged, _, top = name.rpartition("-")
-    if top.startswith("top") and top[3:].isdigit() and judged in ("", "judged"):
+    digits = top.removeprefix("b").removeprefix("top")
+    if top.removeprefix("b").startswith("top") and digits.isdigit() and judged in ("", "judged"):
         return top, {"judged": True} if judged else {}
     raise SystemExit(f"unknown variant {name!r} (have {', '.join(VARIANTS)}, [judged-]topK)")
 
@@ -78,6 +80,10 @@ def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
         return lr.top_k_matches(sf, tf, top_k(len(sf)))
     if mode.startswith("top"):  # the k nearest target features of every source point
         return lr.top_k_matches(sf, tf, int(mode[3:]))
+    if mode.startswith("btop"):  # topK in both directions, each pair once
+        k = int(mode[4:])
+        fwd, bwd = lr.top_k_matches(sf, tf, k), lr.top_k_matches(tf, sf, k)[:, ::-1]
+        return np.unique(np.concatenate([fwd, bwd]), axis=0)
     raise ValueError(mode)
 
 
