@@ -57,14 +57,15 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
 
 
 def variant(name: str) -> tuple[str, dict[str, Any]]:
-    """A named variant, or ``[judged-][b]topK``: the K nearest target features of every
-    sampled source point (``b``: and the K nearest source features of every target point),
-    judged as lahnet evaluate's sc2 estimate with rivals."""
+    """A named variant, or ``[judged-][b|m]topK``: the K nearest target features of every
+    sampled source point (``b``: and the K nearest source features of every target point;
+    ``m``: only pairs in both), judged as lahnet evaluate's sc2 estimate with rivals."""
     if name in VARIANTS:
         return VARIANTS[name]
     judged, _, top = name.rpartition("-")
-    digits = top.removeprefix("b").removeprefix("top")
-    if top.removeprefix("b").startswith("top") and digits.isdigit() and judged in ("", "judged"):
+    base = top.removeprefix("b").removeprefix("m")
+    digits = base.removeprefix("top")
+    if base.startswith("top") and digits.isdigit() and judged in ("", "judged"):
         return top, {"judged": True} if judged else {}
     raise SystemExit(f"unknown variant {name!r} (have {', '.join(VARIANTS)}, [judged-]topK)")
 
@@ -84,6 +85,12 @@ def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
         k = int(mode[4:])
         fwd, bwd = lr.top_k_matches(sf, tf, k), lr.top_k_matches(tf, sf, k)[:, ::-1]
         return np.unique(np.concatenate([fwd, bwd]), axis=0)
+    if mode.startswith("mtop"):  # pairs each within the other's K nearest
+        k = int(mode[4:])
+        fwd, bwd = lr.top_k_matches(sf, tf, k), lr.top_k_matches(tf, sf, k)[:, ::-1]
+        key = len(tf) + 1
+        both = np.intersect1d(fwd[:, 0] * key + fwd[:, 1], bwd[:, 0] * key + bwd[:, 1])
+        return np.stack([both // key, both % key], 1).astype(np.int64)
     raise ValueError(mode)
 
 
