@@ -22,6 +22,12 @@ from lahnet_rs.pipeline import VERDICT_THRESHOLDS
 def load(dirs: list[str], points: str) -> list[tuple[int, float, bool]]:
     rows = []
     for d in dirs:
+        settings = Path(d) / "settings.json"
+        conf = json.loads(settings.read_text()) if settings.is_file() else {}
+        if conf.get("config", conf).get("estimate_on") in ("top", "both"):
+            # register estimates on one nearest feature per point: a fitness over k of
+            # them per point (or two-way matches) is not the ratio the verdict reads
+            raise SystemExit(f"{d}: estimated on --estimate-on top/both; rerun with all/mutual")
         for f in sorted((Path(d) / "pairs").glob("*.json")):
             r = json.loads(f.read_text())["n"].get(points)
             if r is None or "est_inliers" not in r:
