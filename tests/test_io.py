@@ -194,6 +194,35 @@ def test_legacy_pth_without_unpickling(tmp_path, rng):
             lr.read_points(tmp_path / "cut.pth")
 
 
+def test_legacy_pth_from_python_2(tmp_path):
+    """A Python 2 ``torch.save`` of a numpy array stores its raw bytes as a py2 str
+    (SHORT_BINSTRING), which the reader decodes as latin1, as numpy.load does."""
+    import pickle
+
+    from lahnet_rs import legacy_pth
+
+    arr = np.arange(6, dtype="<f4").reshape(2, 3)
+
+    def s(b: bytes) -> bytes:  # SHORT_BINSTRING
+        return b"U" + bytes([len(b)]) + b
+
+    obj = (
+        b"\x80\x02cnumpy.core.multiarray\n_reconstruct\nq\x00cnumpy\nndarray\nq\x01K\x00\x85q\x02"
+        + s(b"b")
+        + b"q\x03\x87q\x04Rq\x05(K\x01K\x02K\x03\x86q\x06cnumpy\ndtype\nq\x07"
+        + s(b"f4")
+        + b"q\x08K\x00K\x01\x87q\x09Rq\x0a(K\x03"
+        + s(b"<")
+        + b"q\x0bNNNJ\xff\xff\xff\xffJ\xff\xff\xff\xffK\x00tq\x0cb\x89"
+        + s(arr.tobytes())
+        + b"q\x0dtq\x0eb."
+    )
+    info = {"protocol_version": 1001, "little_endian": True, "type_sizes": {"int": 4}}
+    head = b"".join(pickle.dumps(x, 2) for x in (legacy_pth.MAGIC, 1001, info))
+    (tmp_path / "py2.pth").write_bytes(head + obj + pickle.dumps([], 2))
+    np.testing.assert_array_equal(lr.read_points(tmp_path / "py2.pth"), arr)
+
+
 def test_write_points_round_trips(tmp_path, rng):
     from lahnet_rs.io import write_points
 

@@ -68,7 +68,8 @@ def _numpy_reconstruct() -> Any:
 
 class _Unpickler(pickle.Unpickler):
     def __init__(self, f: io.BufferedIOBase, storages: dict[str, _Storage]) -> None:
-        super().__init__(f)
+        # latin1: Python 2 pickles store numpy's raw bytes as str (as numpy.load reads them)
+        super().__init__(f, encoding="latin1")
         self.storages = storages
 
     def find_class(self, module: str, name: str) -> Any:
