@@ -49,7 +49,6 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "top2": ("top2", {}),
     "both": ("both", {}),
     "judged-both": ("both", {"judged": True}),
-    "judged-top2": ("top2", {"judged": True}),
     # lahnet evaluate's estimate with --estimate-on top
     "judged-top": ("top", {"judged": True}),
     "pick": ("pick", {}),
@@ -67,7 +66,7 @@ def variant(name: str) -> tuple[str, dict[str, Any]]:
     digits = base.removeprefix("top")
     if base.startswith("top") and digits.isdigit() and judged in ("", "judged"):
         return top, {"judged": True} if judged else {}
-    raise SystemExit(f"unknown variant {name!r} (have {', '.join(VARIANTS)}, [judged-]topK)")
+    raise SystemExit(f"unknown variant {name!r} (have {', '.join(VARIANTS)}, [judged-][b|m]topK)")
 
 
 def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
@@ -81,14 +80,12 @@ def correspondences(sf: np.ndarray, tf: np.ndarray, mode: str) -> np.ndarray:
         return lr.top_k_matches(sf, tf, top_k(len(sf)))
     if mode.startswith("top"):  # the k nearest target features of every source point
         return lr.top_k_matches(sf, tf, int(mode[3:]))
-    if mode.startswith("btop"):  # topK in both directions, each pair once
+    if mode[:4] in ("btop", "mtop"):
         k = int(mode[4:])
         fwd, bwd = lr.top_k_matches(sf, tf, k), lr.top_k_matches(tf, sf, k)[:, ::-1]
-        return np.unique(np.concatenate([fwd, bwd]), axis=0)
-    if mode.startswith("mtop"):  # pairs each within the other's K nearest
-        k = int(mode[4:])
-        fwd, bwd = lr.top_k_matches(sf, tf, k), lr.top_k_matches(tf, sf, k)[:, ::-1]
-        key = len(tf) + 1
+        if mode[0] == "b":  # topK in both directions, each pair once
+            return np.unique(np.concatenate([fwd, bwd]), axis=0)
+        key = len(tf) + 1  # m: pairs each within the other's K nearest
         both = np.intersect1d(fwd[:, 0] * key + fwd[:, 1], bwd[:, 0] * key + bwd[:, 1])
         return np.stack([both // key, both % key], 1).astype(np.int64)
     raise ValueError(mode)

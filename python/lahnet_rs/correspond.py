@@ -58,6 +58,13 @@ def _numeric(t: Any, name: str) -> npt.NDArray[np.float64]:
     return arr.astype(np.float64)
 
 
+def _feature_pair(feat_src: Any, feat_tgt: Any) -> tuple[np.ndarray, np.ndarray]:
+    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    return a, b
+
+
 def mutual_matches(feat_src: Any, feat_tgt: Any, *, mutual: bool = True) -> npt.NDArray[np.int64]:
     """(K, 2) int64 pairs ``(i_src, j_tgt)`` of nearest neighbours in feature space.
 
@@ -65,9 +72,7 @@ def mutual_matches(feat_src: Any, feat_tgt: Any, *, mutual: bool = True) -> npt.
     index, i.e. equal to a brute-force loop. With ``mutual`` only pairs that are each
     other's nearest neighbour are kept; otherwise every source row with its nearest target.
     """
-    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    a, b = _feature_pair(feat_src, feat_tgt)
     return _native.mutual_matches(a, b, bool(mutual))
 
 
@@ -78,9 +83,7 @@ def two_way_matches(feat_src: Any, feat_tgt: Any) -> npt.NDArray[np.int64]:
     the one-way matches of either side, so K lies between max(N, M) and N + M. With
     low-inlier features the second direction adds inliers the first one misses
     (docs/estimation.md, "Two-way matches")."""
-    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    a, b = _feature_pair(feat_src, feat_tgt)
     fwd = _native.mutual_matches(a, b, False)
     bwd = _native.mutual_matches(b, a, False)[:, ::-1]
     return np.unique(np.concatenate([fwd, bwd]), axis=0).astype(np.int64, copy=False)
@@ -92,9 +95,7 @@ def top_k_matches(feat_src: Any, feat_tgt: Any, k: int) -> npt.NDArray[np.int64]
     :func:`mutual_matches` (exact, lowest index first), so each row's first pair is its
     ``mutual=False`` match. With few sampled points the true match is often a source's
     second or third nearest feature (docs/estimation.md, "Top-k matches")."""
-    a, b = _features(feat_src, "feat_src"), _features(feat_tgt, "feat_tgt")
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"feature dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    a, b = _feature_pair(feat_src, feat_tgt)
     k = integer(k, "k", minimum=1, maximum=1 << 16)
     return _native.top_k_matches(a, b, k)
 

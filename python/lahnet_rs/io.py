@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from . import _native
+from . import _native, legacy_pth
 
 PathLike = str | os.PathLike[str]
 
@@ -201,8 +201,7 @@ def read_pcd(path: PathLike) -> npt.NDArray[np.float32]:
 def _numpy_globals() -> list:
     """What ``torch.save`` of a numpy array pickles: array reconstruction and dtypes only
     (under numpy 2 and numpy 1 module names), allowed for ``weights_only`` loading."""
-    mod = getattr(np, "_core", None) or np.core
-    rec = mod.multiarray._reconstruct
+    rec = legacy_pth.numpy_reconstruct()
     dtypes = [
         type(np.dtype(t))
         for t in ("f4", "f8", "f2", "i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8", "?")
@@ -217,8 +216,6 @@ def read_pth(path: PathLike) -> npt.NDArray[np.float32]:
     Zip-format files go through ``torch.load(weights_only=True)``; legacy (pre-1.6) files,
     which torch no longer loads that way, through :mod:`lahnet_rs.legacy_pth`."""
     import pickle
-
-    from . import legacy_pth
 
     path = Path(path)
     try:

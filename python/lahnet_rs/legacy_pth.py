@@ -61,7 +61,8 @@ def _rebuild_tensor(storage: Any, offset: Any, size: Any, stride: Any, *_rest: A
     return _Tensor(storage, int(offset), tuple(map(int, size)), tuple(map(int, stride)))
 
 
-def _numpy_reconstruct() -> Any:
+def numpy_reconstruct() -> Any:
+    """numpy's array-unpickling function, under its numpy 2 or numpy 1 module."""
     mod = getattr(np, "_core", None) or np.core
     return mod.multiarray._reconstruct
 
@@ -77,7 +78,7 @@ class _Unpickler(pickle.Unpickler):
             ("numpy.core.multiarray", "_reconstruct"),
             ("numpy._core.multiarray", "_reconstruct"),
         ):
-            return _numpy_reconstruct()
+            return numpy_reconstruct()
         if module == "numpy" and name in ("ndarray", "dtype"):
             return getattr(np, name)
         if (module, name) == ("_codecs", "encode"):  # numpy pickles raw bytes as latin1 text
@@ -109,9 +110,9 @@ def _resolve(obj: Any) -> Any:
         st, itemsize = obj.storage, obj.storage.dtype.itemsize
         if len(obj.size) != len(obj.stride):
             raise pickle.UnpicklingError("a tensor's size and stride differ in length")
-        need = obj.offset + sum((n - 1) * s for n, s in zip(obj.size, obj.stride, strict=True)) + 1
         if any(n == 0 for n in obj.size):
             return np.zeros(obj.size, st.dtype)
+        need = obj.offset + sum((n - 1) * s for n, s in zip(obj.size, obj.stride, strict=True)) + 1
         if obj.offset < 0 or min(obj.stride, default=0) < 0 or need > st.numel:
             raise pickle.UnpicklingError("a tensor reaches past its storage")
         assert st.data is not None

@@ -228,9 +228,8 @@ fn index_or_zero(j: u32) -> u32 {
     }
 }
 
-/// Exact nearest neighbours in both directions, by the direct sum on every pair (the
-/// reference the fast path is tested against, and its fallback).
-pub fn nearest_both_direct(src: &Features, tgt: &Features) -> Result<NearestBoth> {
+/// Both sides of a search: equal dimensions, and indices that fit the `u32` outputs.
+fn check_sides(src: &Features, tgt: &Features) -> Result<()> {
     if src.dim != tgt.dim {
         return invalid(format!(
             "feature dimensions differ: {} vs {}",
@@ -240,6 +239,13 @@ pub fn nearest_both_direct(src: &Features, tgt: &Features) -> Result<NearestBoth
     if src.len() > u32::MAX as usize || tgt.len() > u32::MAX as usize {
         return invalid("at most 2^32 - 1 features per side are supported");
     }
+    Ok(())
+}
+
+/// Exact nearest neighbours in both directions, by the direct sum on every pair (the
+/// reference the fast path is tested against, and its fallback).
+pub fn nearest_both_direct(src: &Features, tgt: &Features) -> Result<NearestBoth> {
+    check_sides(src, tgt)?;
     let (n, m) = (src.len(), tgt.len());
     if n == 0 || m == 0 {
         return Ok(NearestBoth {
@@ -827,17 +833,9 @@ pub fn matches(src: &Features, tgt: &Features, mutual: bool) -> Result<Vec<[u32;
 /// [`nearest_both_direct`]). Rows get `min(k, targets)` pairs. Direct sums on every pair:
 /// O(N M D) time, O(M) memory per task.
 pub fn nearest_k(src: &Features, tgt: &Features, k: usize) -> Result<Vec<[u32; 2]>> {
-    if src.dim != tgt.dim {
-        return invalid(format!(
-            "feature dimensions differ: {} vs {}",
-            src.dim, tgt.dim
-        ));
-    }
+    check_sides(src, tgt)?;
     if k == 0 {
         return invalid("k must be at least 1");
-    }
-    if src.len() > u32::MAX as usize || tgt.len() > u32::MAX as usize {
-        return invalid("at most 2^32 - 1 features per side are supported");
     }
     let (n, m) = (src.len(), tgt.len());
     let k = k.min(m);
