@@ -145,6 +145,30 @@ def test_the_shortcut_keeps_an_unturned_source_that_already_agrees(real_pair):
         lr.register(p.source, p.target, shortcut="yes")
 
 
+def test_registers_shortcut_stops_after_a_confident_sample(real_pair):
+    """register's shortcut runs sc2 on 1000 of its matches first: on the real pair a fifth
+    of them are inliers, so that estimate, refitted on all the matches, is the answer; it
+    agrees with the full estimator's. ``sc2_sample=0`` runs the full estimator."""
+    from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, SAMPLE_SHARE
+
+    p = real_pair
+    quick = lr.register(p.source, p.target, two_sided=False)
+    exact = lr.register(p.source, p.target, two_sided=False, sc2_sample=0)
+    assert quick.search_shortcut and exact.search_shortcut
+    assert quick.ransac.sampled and not exact.ransac.sampled
+    n = len(quick.correspondences)
+    assert n >= 2 * REGISTER_SC2_SAMPLE and len(quick.ransac.inliers) == n
+    assert len(quick.ransac.seeds) <= np.ceil(0.2 * REGISTER_SC2_SAMPLE)  # the sample's seeds
+    assert quick.ransac.inliers.sum() >= SAMPLE_SHARE * REGISTER_SC2_SAMPLE
+    assert abs(int(quick.ransac.inliers.sum()) - int(exact.ransac.inliers.sum())) <= 0.02 * n
+    assert rre(quick.transform, exact.transform) < 0.5
+    assert np.linalg.norm(quick.transform[:3, 3] - exact.transform[:3, 3]) < 0.01
+    assert rre(quick.transform, p.transform) < 5 and rte(quick.transform, p.transform) < 0.1
+    for bad, err in ((-1, ValueError), (1.5, TypeError)):
+        with pytest.raises(err, match="sc2_sample"):
+            lr.register(p.source, p.target, sc2_sample=bad)
+
+
 def test_the_cli_reports_the_shortcut_and_can_switch_it_off(real_pair, tmp_path, capsys):
     from lahnet_rs.cli import main
 

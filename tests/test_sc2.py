@@ -63,6 +63,41 @@ def test_equals_the_numpy_reference(seed, outliers, weighted):
     np.testing.assert_array_equal(got.inliers, keep)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_confident_sample_equals_the_reference_on_it_refitted_on_all(seed):
+    """``sample=m``: the reference run on the correspondences ``floor(i K / m)``, its winner
+    refitted on all K; when the winner has fewer than ``sample_inliers`` inliers among the
+    sample, exactly the full run."""
+    rng = np.random.default_rng(seed)
+    src, tgt, corr, gt = _scene(rng, 600, 0.5)
+    kw = dict(distance=0.08, compat_distance=0.06, nms_radius=0.15, k1=12, k2=8)
+    pick = np.arange(150) * 600 // 150
+    want = reference.sc2(src, tgt, corr[pick], **kw)
+    count = want["counts"][want["best"]]
+    assert 50 <= count <= 100  # about half of the 150 are inliers
+    got = lr.sc2(src, tgt, corr, **kw, refine_rounds=6, sample=150, sample_inliers=count)
+    assert got.sampled
+    assert list(got.seeds) == [int(pick[i]) for i in want["seeds"]]
+    assert got.consensus == [[int(pick[i]) for i in c] for c in want["consensus"]]
+    assert got.best == want["best"] and got.iterations == len(want["seeds"])
+    h, keep = _refit(src, tgt, corr, want["hypotheses"][want["best"]], 0.08, 6, True)
+    np.testing.assert_allclose(got.transform, h, atol=1e-6)
+    np.testing.assert_array_equal(got.inliers, keep)  # all 600, not the sample's
+    assert rre(got.transform, gt) < 2
+    unsure = lr.sc2(src, tgt, corr, **kw, sample=150, sample_inliers=count + 1)
+    exact = lr.sc2(src, tgt, corr, **kw)
+    assert not unsure.sampled and not exact.sampled
+    np.testing.assert_array_equal(unsure.transform, exact.transform)
+    assert list(unsure.seeds) == list(exact.seeds) and unsure.consensus == exact.consensus
+    small = lr.sc2(src, tgt, corr, **kw, sample=301, sample_inliers=0)  # K < 2 * sample
+    assert not small.sampled and list(small.seeds) == list(exact.seeds)
+    for bad in (-1, 40_001):
+        with pytest.raises(ValueError, match="sample"):
+            lr.sc2(src, tgt, corr, sample=bad)
+    with pytest.raises(TypeError, match="sample_inliers"):
+        lr.sc2(src, tgt, corr, sample=100, sample_inliers=1.5)
+
+
 def _near(a: np.ndarray, b: np.ndarray, shift: float) -> bool:
     return rre(a, b) < 5.0 and np.linalg.norm(a[:3, 3] - b[:3, 3]) < shift
 

@@ -74,12 +74,15 @@ def sc2(
     refine_rounds: int,
     weighted_refit: bool,
     alternatives: int,
+    sample: int,
+    sample_inliers: int,
 ) -> tuple[
     tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool],
     npt.NDArray[np.int64],
     list[list[int]],
     int | None,
     list[tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_], float, float, int, bool]],
+    bool,
 ]: ...
 def geometry_plan(
     coords_arr: npt.NDArray[np.int32],

@@ -16,7 +16,13 @@ from . import __version__
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
-from .rotation_search import DEFAULT_REORIENT, DEFAULT_ROTATION_SEARCH, DEFAULT_SCORER, SCORERS
+from .rotation_search import (
+    DEFAULT_REORIENT,
+    DEFAULT_ROTATION_SEARCH,
+    DEFAULT_SCORER,
+    REGISTER_SC2_SAMPLE,
+    SCORERS,
+)
 from .threads import get_num_threads, set_num_threads
 
 
@@ -166,6 +172,7 @@ def register_command(args: argparse.Namespace) -> int:
         mutual=args.mutual,
         two_sided=not args.one_sided,
         up_axis="xyz".index(args.up_axis),
+        sc2_sample=args.sc2_sample,
         **_search_options(args),
     )
     if args.out:
@@ -474,6 +481,13 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="do not also register the target onto the source when the search was needed "
         "(by default the direction that fits tighter after ICP is kept)",
+    )
+    p.add_argument(
+        "--sc2-sample",
+        type=int,
+        default=REGISTER_SC2_SAMPLE,
+        help="the shortcut's sc2 first runs on this many matches and stops there when a "
+        "fifth of them are inliers (0: always the full estimator)",
     )
     _search_args(
         p,

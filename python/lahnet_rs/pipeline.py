@@ -26,6 +26,7 @@ from .rotation_search import (
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
     FREE_SPACE_SHARE,
+    REGISTER_SC2_SAMPLE,
     SearchResult,
     check_options,
     search,
@@ -293,6 +294,7 @@ def register(
     two_sided: bool = True,
     free_space: bool = False,
     free_space_rivals: bool = False,
+    sc2_sample: int = REGISTER_SC2_SAMPLE,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -323,10 +325,15 @@ def register(
     the other sensor saw empty, and two-sided registration picks its direction the same way
     (:mod:`lahnet_rs.freespace`; docs/evaluation.md, "Free space"); ``free_space_rivals``
     widens the candidates judged so (:func:`lahnet_rs.rotation_search.search`).
+    ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches and keeps that
+    estimate, refitted on all of them, when a fifth of the sample are its inliers (an easy
+    pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
+    "A sampled first pass").
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
     n = integer(num_points, "num_points", minimum=3, maximum=100_000_000)
+    sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
     if not isinstance(two_sided, bool):
         raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
     check_options(level, search_scorer, "search_scorer", shortcut, free_space, free_space_rivals)
@@ -350,6 +357,7 @@ def register(
         shortcut=shortcut,
         free_space=free_space,
         free_space_rivals=free_space_rivals,
+        sc2_sample=sample,
     )
     reg, sv, tv = one(src, tgt)
     if two_sided and not reg.search_shortcut:
@@ -393,6 +401,7 @@ class _OneWay:
     shortcut: bool
     free_space: bool = False
     free_space_rivals: bool = False
+    sc2_sample: int = 0
 
     def __call__(
         self, src: npt.NDArray[np.float32], tgt: npt.NDArray[np.float32]
@@ -413,6 +422,7 @@ class _OneWay:
             shortcut=self.shortcut,
             free_space=self.free_space,
             free_space_rivals=self.free_space_rivals,
+            sc2_sample=self.sc2_sample,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
         steps = len(r.scores)

@@ -83,12 +83,15 @@ class Sc2Result(RansacResult):
     """:func:`sc2`'s estimate (``iterations`` = hypotheses scored, one per seed) and what
     led to it: the seeds, best first; per seed its consensus set (seed first); the index of
     the winning seed (None when no set gave a valid fit); with ``alternatives``, the refitted
-    runner-up hypotheses, each distinct from the winner and from those before it."""
+    runner-up hypotheses, each distinct from the winner and from those before it;
+    ``sampled``: whether the sampled first pass was confident and kept (seeds and sets are
+    then the sample's, as indices into all correspondences)."""
 
     seeds: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     consensus: list[list[int]] = field(default_factory=list)
     best: int | None = None
     alternatives: list[RansacResult] = field(default_factory=list)
+    sampled: bool = False
 
     def with_fit(self, fit: RansacResult) -> Sc2Result:
         """This result with another fit's transform, inliers and scores (one of its
@@ -112,6 +115,8 @@ def sc2(
     refine_rounds: int = 20,
     weighted_refit: bool = True,
     alternatives: int = 0,
+    sample: int = 0,
+    sample_inliers: int = 0,
 ) -> Sc2Result:
     """Spatial-compatibility estimation (SC²-PCR style; docs/estimation.md) on (K, 2)
     correspondences ``(source, target)``.
@@ -132,6 +137,12 @@ def sc2(
     inliers first; at most ``4 * alternatives`` refits) whose rotation differs by at least
     5° or whose translation by at least ``2 * distance`` from the winner's and from each
     other's, for a caller that judges them by other evidence (the free-space search does).
+
+    ``sample``: a first pass on a sample, the early stop of an easy set. When ``0 < sample``
+    and ``K >= 2 * sample``, sc2 first runs on the ``sample`` correspondences ``floor(i * K
+    / sample)``; when that winner has at least ``sample_inliers`` inliers among them, it and
+    its runner-ups are refitted on all K and returned (``sampled=True``) without the K x K
+    compatibility; otherwise the full run follows. 0 (the default): always the full run.
     """
     if not isinstance(weighted_refit, bool):
         raise TypeError(f"weighted_refit must be True or False, got {weighted_refit!r}")
@@ -154,14 +165,17 @@ def sc2(
         integer(refine_rounds, "refine_rounds", minimum=0, maximum=1000),
         weighted_refit,
         integer(alternatives, "alternatives", minimum=0, maximum=1000),
+        integer(sample, "sample", minimum=0, maximum=40_000),
+        integer(sample_inliers, "sample_inliers", minimum=0, maximum=40_000),
     )
-    out, seeds, sets, best, alts = out
+    out, seeds, sets, best, alts, sampled = out
     return Sc2Result(
         *out,
         seeds=seeds,
         consensus=[list(x) for x in sets],
         best=best,
         alternatives=[RansacResult(*a) for a in alts],
+        sampled=sampled,
     )
 
 

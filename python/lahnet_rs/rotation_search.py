@@ -72,6 +72,12 @@ SCORERS = ("sc2", "ransac")
 #: nearest-feature matches are inliers of the estimate. Set on the dev-train pairs, where
 #: wrong estimates reached 0.26 at most (docs/evaluation.md, "Shortcut").
 SHORTCUT_RATIO = 0.4
+#: ``register``'s ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches
+#: and stops there when at least ``SAMPLE_SHARE`` of them are inliers of its winner
+#: (``lr.sc2(sample=)``). On the unseen-scene proxy wrong winners of a 1000 sample had at
+#: most 77 inliers (docs/estimation.md, "A sampled first pass").
+REGISTER_SC2_SAMPLE = 1000
+SAMPLE_SHARE = 0.2
 
 #: With ``free_space``: the candidates in the running have at least this share of the best
 #: candidate's inliers; the one of them with the fewest free-space violations is kept.
@@ -209,11 +215,13 @@ def _score(
     seed: list[int],
     scorer: str = "ransac",
     alternatives: int = 0,
+    sample: int = 0,
 ) -> Scored:
     """Inliers of ``num_points`` sampled source voxels matched with the target sample
     ``ti``, and the estimate: ``"ransac"`` on the mutual matches, ``"sc2"`` on every
-    nearest feature (with up to ``alternatives`` runner-ups). Each score draws from its own
-    ``seed``, so it does not depend on which others are scored."""
+    nearest feature (with up to ``alternatives`` runner-ups; ``sample``: sc2's sampled first
+    pass, stopping at ``SAMPLE_SHARE`` inliers). Each score draws from its own ``seed``, so it
+    does not depend on which others are scored."""
     from .correspond import mutual_matches
     from .ransac import ransac, sc2
 
@@ -223,7 +231,16 @@ def _score(
     if len(c) < 3:
         return Scored(0, si, ti, c)
     if scorer == "sc2":
-        est = sc2(pts[si], tp[ti], c, distance=distance, alternatives=alternatives)
+        stop = int(np.ceil(SAMPLE_SHARE * sample))
+        est = sc2(
+            pts[si],
+            tp[ti],
+            c,
+            distance=distance,
+            alternatives=alternatives,
+            sample=sample,
+            sample_inliers=stop,
+        )
     else:
         seed = int(rng.integers(1 << 31))
         est = ransac(pts[si], tp[ti], c, distance=distance, max_iterations=10_000, seed=seed)
@@ -285,12 +302,15 @@ def _shortcut(
     num_points: int,
     distance: float,
     seed: int,
+    sample: int = 0,
 ) -> tuple[_Track, bool, np.ndarray, np.ndarray]:
     """The unturned source scored with sc2: ``(track, agrees, tp, tf)``, ``agrees`` when
     enough of its matches are inliers (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's
-    description, to reuse."""
+    description, to reuse; ``sample``: sc2's sampled first pass (:func:`_score`)."""
     pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size)
-    s = _score(pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2")
+    s = _score(
+        pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2", sample=sample
+    )
     agrees = s.count >= CONFIDENT_INLIERS and s.count >= SHORTCUT_RATIO * len(s.correspondences)
     return _Track(0, np.eye(3), s, pts[0], feats[0], tfs[0]), agrees, tp, tfs[0]
 
@@ -381,6 +401,7 @@ def search(
     shortcut: bool = True,
     free_space: bool = False,
     free_space_rivals: bool = False,
+    sc2_sample: int = 0,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -408,7 +429,10 @@ def search(
     ``CONFIDENT_INLIERS``), it takes the place of the yaw search's winner: no yaw candidate
     is described, nor is it re-oriented (that round cost half of ``register``'s time for
     the same dev-val recall; docs/evaluation.md, "Shortcut"). Otherwise the search runs,
-    reusing that description of the target.
+    reusing that description of the target. ``sc2_sample`` > 0 lets that score's sc2 stop
+    after a first pass on so many of its matches when ``SAMPLE_SHARE`` of them are inliers
+    of its winner (``lr.sc2(sample=)``): an easy pair then costs a fraction of the full
+    estimator.
 
     With ``free_space`` the kept candidate is the one, among those with at least
     ``FREE_SPACE_SHARE`` of the most inliers, that puts the fewest points in the space the
@@ -432,7 +456,10 @@ def search(
     rounds = integer(reorient, "reorient", minimum=0, maximum=10)
     described = None
     if shortcut and scorer == "sc2":
-        track, agrees, tp, tf = _shortcut(model, src, tgt, voxel_size, ti, num_points, d, seed)
+        sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
+        track, agrees, tp, tf = _shortcut(
+            model, src, tgt, voxel_size, ti, num_points, d, seed, sample
+        )
         if agrees:  # kept as it is: re-orienting it halves register's speed for +1 IR point
             return _result(track, [track], tp, [track.scored.count], shortcut=True)
         described = (tp, tf)

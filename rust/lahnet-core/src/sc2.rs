@@ -56,6 +56,14 @@ pub struct Sc2Params {
     /// from each other (see [`DISTINCT_DEGREES`]), for a caller that judges them by other
     /// evidence (e.g. free space). 0: none.
     pub alternatives: usize,
+    /// A first pass on a sample: when `0 < sample` and `K >= 2 * sample`, sc2 first runs on
+    /// the `sample` correspondences `floor(i * K / sample)`; when that winner has at least
+    /// `sample_inliers` inliers among them, it (and its runner-ups) is refitted on all K and
+    /// returned, and the K x K compatibility is never built. Otherwise the full run follows.
+    /// 0: always the full run (SC²-PCR's algorithm).
+    pub sample: usize,
+    /// Inliers among the sample that make its winner confident enough to stop.
+    pub sample_inliers: usize,
 }
 
 /// Two hypotheses are distinct when their rotations differ by at least this angle or
@@ -78,6 +86,8 @@ impl Default for Sc2Params {
             refine_rounds: 20,
             refit: Refit::Weighted,
             alternatives: 0,
+            sample: 0,
+            sample_inliers: 0,
         }
     }
 }
@@ -95,6 +105,9 @@ pub struct Sc2Output {
     /// Up to `alternatives` refitted runner-ups, most inliers (before the refit) first;
     /// each distinct from the winner and from those before it.
     pub alternatives: Vec<RansacResult>,
+    /// Whether the sampled first pass was confident (seeds and sets then index the sample's
+    /// correspondences as indices into all K, and `iterations` counts its hypotheses).
+    pub sampled: bool,
 }
 
 /// The first-order compatibility bit matrix, one row of `words` u64 per correspondence.
@@ -520,16 +533,44 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
     check(corr.len(), prm)?;
     let pairs = Pairs::new(src, tgt, corr);
     let k = pairs.len();
-    let c = compatibility(&pairs, prm.compat_distance);
+    if prm.sample > 0 && k >= 2 * prm.sample {
+        let picked = sample_indices(k, prm.sample);
+        let sub: Vec<[u32; 2]> = picked.iter().map(|&i| corr[i as usize]).collect();
+        let run = hypotheses(&Pairs::new(src, tgt, &sub), prm);
+        let confident = run
+            .best
+            .is_some_and(|n| run.hyps[n].1.expect("valid").0 >= prm.sample_inliers);
+        if confident {
+            return Ok(conclude(&pairs, run, prm, Some(&picked)));
+        }
+    }
+    Ok(conclude(&pairs, hypotheses(&pairs, prm), prm, None))
+}
+
+/// The sample of [`Sc2Params::sample`]: `m` indices `floor(i * k / m)`, ascending.
+pub fn sample_indices(k: usize, m: usize) -> Vec<u32> {
+    (0..m).map(|i| (i * k / m) as u32).collect()
+}
+
+/// Seeds, their consensus sets and hypotheses on `pairs`, and the index of the winner.
+struct Hypotheses {
+    seeds: Vec<u32>,
+    hyps: Vec<(Vec<u32>, Hypothesis)>,
+    best: Option<usize>,
+}
+
+fn hypotheses(pairs: &Pairs, prm: &Sc2Params) -> Hypotheses {
+    let k = pairs.len();
+    let c = compatibility(pairs, prm.compat_distance);
     let score = spectral_score(&c, prm.power_iterations);
     let max_seeds = ((prm.seed_ratio * k as f64).ceil() as usize).max(1);
-    let seeds = pick_seeds(&pairs, &score, prm.nms_radius, max_seeds);
+    let seeds = pick_seeds(pairs, &score, prm.nms_radius, max_seeds);
     let d2 = (prm.distance * prm.distance) as f32;
     let sets = consensus_sets(&c, &seeds, prm.k1, prm.k2);
     let hyps: Vec<(Vec<u32>, Hypothesis)> = sets
         .into_par_iter()
         .map(|set| {
-            let w = set_weights(&pairs, &set, prm.compat_distance, prm.power_iterations);
+            let w = set_weights(pairs, &set, prm.compat_distance, prm.power_iterations);
             let p: Vec<_> = set.iter().map(|&i| pairs.p[i]).collect();
             let q: Vec<_> = set.iter().map(|&i| pairs.q[i]).collect();
             let h = kabsch_weighted(&p, &q, &w).map(|h| (pairs.count(&h, d2), h));
@@ -542,9 +583,16 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
         .filter_map(|(n, (_, h))| h.as_ref().map(|(count, _)| (*count, n)))
         .max_by(|a, b| a.0.cmp(&b.0).then(b.1.cmp(&a.1)))
         .map(|(_, n)| n);
+    Hypotheses { seeds, hyps, best }
+}
+
+/// The winner of `run` and its runner-ups refitted on all of `pairs`; `picked` maps the
+/// indices of a sampled run onto them.
+fn conclude(pairs: &Pairs, run: Hypotheses, prm: &Sc2Params, picked: Option<&[u32]>) -> Sc2Output {
+    let Hypotheses { seeds, hyps, best } = run;
     let refit = |h: Rigid| {
         finish(
-            &pairs,
+            pairs,
             h,
             prm.distance,
             prm.refine_rounds,
@@ -558,15 +606,20 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
             let alts = runner_ups(&hyps, n, &result, prm, refit);
             (result, alts)
         }
-        None => (failure(k, hyps.len()), Vec::new()),
+        None => (failure(pairs.len(), hyps.len()), Vec::new()),
     };
-    Ok(Sc2Output {
+    let full = |i: &u32| picked.map_or(*i, |m| m[*i as usize]);
+    Sc2Output {
         result,
-        seeds,
-        consensus: hyps.into_iter().map(|(s, _)| s).collect(),
+        seeds: seeds.iter().map(full).collect(),
+        consensus: hyps
+            .into_iter()
+            .map(|(s, _)| s.iter().map(full).collect())
+            .collect(),
         best,
         alternatives,
-    })
+        sampled: picked.is_some(),
+    }
 }
 
 /// The refitted runner-ups of [`Sc2Params::alternatives`]: hypotheses in order of their
@@ -645,6 +698,61 @@ mod tests {
             .unwrap()
             .install(|| sc2(&src, &tgt, &corr, &prm).unwrap());
         assert_eq!(one, out);
+    }
+
+    #[test]
+    fn a_confident_sample_is_sc2_on_the_sample_refitted_on_all() {
+        let (src, tgt, corr, truth) = scene(3000, 0.6, 7);
+        let prm = Sc2Params {
+            sample: 500,
+            sample_inliers: 100,
+            alternatives: 2,
+            ..Sc2Params::default()
+        };
+        let out = sc2(&src, &tgt, &corr, &prm).unwrap();
+        assert!(out.sampled);
+        let picked = sample_indices(3000, 500);
+        assert_eq!(picked[..3], [0, 6, 12]);
+        let sub: Vec<[u32; 2]> = picked.iter().map(|&i| corr[i as usize]).collect();
+        let alone = sc2(&src, &tgt, &sub, &Sc2Params { sample: 0, ..prm }).unwrap();
+        let full = |v: &[u32]| v.iter().map(|&i| picked[i as usize]).collect::<Vec<_>>();
+        assert_eq!(out.seeds, full(&alone.seeds));
+        assert_eq!(out.best, alone.best);
+        let sets: Vec<Vec<u32>> = alone.consensus.iter().map(|s| full(s)).collect();
+        assert_eq!(out.consensus, sets);
+        // The refit is over all 3000: about 1200 inliers, not the sample's 200.
+        assert_eq!(out.result.inliers.len(), 3000);
+        let n = out.result.inliers.iter().filter(|&&b| b).count();
+        assert!((1100..=1300).contains(&n), "{n} inliers");
+        let expect = truth.to_matrix();
+        for (row, want) in out.result.transform.iter().zip(&expect) {
+            for (v, w) in row.iter().zip(want) {
+                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
+            }
+        }
+        assert!(out.alternatives.iter().all(|a| a.inliers.len() == 3000));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| sc2(&src, &tgt, &corr, &prm).unwrap());
+        assert_eq!(one, out);
+    }
+
+    #[test]
+    fn an_unsure_or_small_sample_runs_the_full_estimator() {
+        let (src, tgt, corr, _) = scene(2000, 0.9, 9);
+        let exact = sc2(&src, &tgt, &corr, &Sc2Params::default()).unwrap();
+        assert!(!exact.sampled);
+        for (sample, sample_inliers) in [(500, 400), (1001, 0)] {
+            let prm = Sc2Params {
+                sample,
+                sample_inliers,
+                ..Sc2Params::default()
+            };
+            // 10 % inliers: about 50 of a 500 sample, short of 400; 1001 > K / 2.
+            assert_eq!(sc2(&src, &tgt, &corr, &prm).unwrap(), exact);
+        }
     }
 
     #[test]

@@ -192,10 +192,12 @@ type Sc2Out<'py> = (
     Vec<Vec<u32>>,
     Option<usize>,
     Vec<RansacOut<'py>>,
+    bool,
 );
 
 /// Spatial-compatibility estimation: `(ransac-like tuple, seeds (S,), consensus sets (per
-/// seed, seed first), index of the winning seed or None, refitted distinct runner-ups)`.
+/// seed, seed first), index of the winning seed or None, refitted distinct runner-ups,
+/// whether the sampled first pass was kept)`.
 #[pyfunction]
 #[allow(clippy::too_many_arguments)]
 pub fn sc2<'py>(
@@ -213,6 +215,8 @@ pub fn sc2<'py>(
     refine_rounds: usize,
     weighted_refit: bool,
     alternatives: usize,
+    sample: usize,
+    sample_inliers: usize,
 ) -> PyResult<Sc2Out<'py>> {
     let (s, t) = (points(&src)?, points(&tgt)?);
     let corr = pairs(&correspondences)?;
@@ -232,6 +236,8 @@ pub fn sc2<'py>(
         refine_rounds,
         refit,
         alternatives,
+        sample,
+        sample_inliers,
     };
     let out = run(py, move || core_sc2::sc2(&s, &t, &corr, &prm))?;
     let alternatives = out
@@ -245,6 +251,7 @@ pub fn sc2<'py>(
         out.consensus,
         out.best,
         alternatives,
+        out.sampled,
     ))
 }
 
