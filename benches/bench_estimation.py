@@ -204,15 +204,24 @@ def bench_ransac(rows: list, root: Path, count: int, o3d) -> None:
 
 
 def bench_sc2(rows: list, root: Path, count: int) -> None:
-    """sc2 vs our RANSAC (50k cap) on the same contaminated real pairs, up to 99 % outliers."""
-    cases = list(contaminated_pairs(root, count, shares=(0.7, 0.9, 0.95, 0.97, 0.99)))
+    """sc2 (full, and with register's sampled first pass: 1000 matches, a fifth inliers) vs
+    our RANSAC (50k cap) on the same contaminated real pairs, 70-99 % outliers."""
+    from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, SAMPLE_SHARE
+
+    m = REGISTER_SC2_SAMPLE
+    sampled = {"sample": m, "sample_inliers": int(np.ceil(SAMPLE_SHARE * m))}
+    cases = list(contaminated_pairs(root, count, shares=(0.7, 0.8, 0.9, 0.95, 0.97, 0.99)))
     print(f"\nsc2 vs ransac on {len(cases)} contaminated real pairs (5000 correspondences)")
-    print(f"{'outliers':>9}{'pairs':>6}{'sc2 ok':>8}{'ms/pair':>9}{'ransac ok':>10}{'ms/pair':>9}")
+    print(
+        f"{'outliers':>9}{'pairs':>6}{'sc2 ok':>8}{'ms/pair':>9}{'sampled ok':>11}{'ms/pair':>9}"
+        f"{'ransac ok':>10}{'ms/pair':>9}"
+    )
     by: dict[float, dict[str, list]] = {}
     for src, tgt, corr, gt, share in cases:
-        rec = by.setdefault(share, {"sc2": [], "sc2_t": [], "ra": [], "ra_t": []})
+        rec = by.setdefault(share, {k: [] for k in ("sc2", "sc2_t", "sm", "sm_t", "ra", "ra_t")})
         for key, fn, kw in (
             ("sc2", lr.sc2, {}),
+            ("sm", lr.sc2, sampled),
             ("ra", lr.ransac, {"max_iterations": 50_000}),
         ):
             t = time.perf_counter()
@@ -228,12 +237,15 @@ def bench_sc2(rows: list, root: Path, count: int) -> None:
                 "pairs": n,
                 "sc2_success": sum(rec["sc2"]),
                 "sc2_s": float(np.mean(rec["sc2_t"])),
+                "sc2_sampled_success": sum(rec["sm"]),
+                "sc2_sampled_s": float(np.mean(rec["sm_t"])),
                 "ransac_success": sum(rec["ra"]),
                 "ransac_s": float(np.mean(rec["ra_t"])),
             }
         )
         print(
             f"{share:>9.0%}{n:>6}{sum(rec['sc2']):>5}/{n:<2}{np.mean(rec['sc2_t']) * 1e3:>9.1f}"
+            f"{sum(rec['sm']):>8}/{n:<2}{np.mean(rec['sm_t']) * 1e3:>9.1f}"
             f"{sum(rec['ra']):>7}/{n:<2}{np.mean(rec['ra_t']) * 1e3:>9.1f}"
         )
 

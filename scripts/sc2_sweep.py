@@ -52,6 +52,9 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     # lahnet evaluate's estimate with --estimate-on top
     "judged-top": ("top", {"judged": True}),
     "pick": ("pick", {}),
+    # register's shortcut estimate: a first pass on 1000 matches, kept at a fifth inliers
+    "sampled": ("all", {"sample": 1000, "sample_inliers": 200}),
+    "sampled10": ("all", {"sample": 1000, "sample_inliers": 100}),
 }
 
 

@@ -548,7 +548,7 @@ pub fn sc2(src: &[Point], tgt: &[Point], corr: &[[u32; 2]], prm: &Sc2Params) -> 
 }
 
 /// The sample of [`Sc2Params::sample`]: `m` indices `floor(i * k / m)`, ascending.
-pub fn sample_indices(k: usize, m: usize) -> Vec<u32> {
+pub(crate) fn sample_indices(k: usize, m: usize) -> Vec<u32> {
     (0..m).map(|i| (i * k / m) as u32).collect()
 }
 

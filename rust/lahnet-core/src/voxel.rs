@@ -5,6 +5,8 @@ use crate::error::{invalid, Error, Result};
 use crate::points::{check_finite, check_len, Point};
 use crate::sort::sort_by_key_then;
 use rayon::prelude::*;
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 /// Voxel coordinates beyond ±2^31 mean a voxel size far too small for the cloud.
 const COORD_LIMIT: f64 = 2_147_483_647.0;
@@ -22,20 +24,24 @@ pub struct VoxelGrid {
 pub fn voxel_coords(points: &[Point], voxel_size: f64) -> Result<Vec<[i32; 3]>> {
     check_voxel_size(voxel_size)?;
     check_len(points)?;
-    check_finite(points)?;
-    let coords: Option<Vec<[i32; 3]>> =
-        points.par_iter().map(|p| voxel_of(p, voxel_size)).collect();
-    coords.ok_or_else(|| {
-        let row = points
-            .iter()
-            .position(|p| voxel_of(p, voxel_size).is_none())
-            .unwrap_or(0);
-        Error::TooLarge(format!(
+    // One pass: a row out of range (or not finite) becomes `OUT`, looked for afterwards.
+    let coords: Vec<[i32; 3]> = points
+        .par_iter()
+        .with_min_len(4096)
+        .map(|p| voxel_of(p, voxel_size).unwrap_or(OUT))
+        .collect();
+    if let Some(row) = coords.par_iter().position_first(|c| *c == OUT) {
+        check_finite(points)?;
+        return Err(Error::TooLarge(format!(
             "voxel_size {voxel_size} is too small for the coordinates of row {row}: \
              voxel indices would exceed 2^31"
-        ))
-    })
+        )));
+    }
+    Ok(coords)
 }
+
+/// No voxel: [`voxel_of`] keeps every coordinate above `-COORD_LIMIT - 1 = i32::MIN`.
+const OUT: [i32; 3] = [i32::MIN; 3];
 
 /// `floor(p / v)` per axis, or `None` beyond the `i32` range. The floor is written out
 /// (truncate, then step down for negative fractions) because the baseline x86-64 target
@@ -45,8 +51,8 @@ fn voxel_of(p: &Point, v: f64) -> Option<[i32; 3]> {
     let mut c = [0i32; 3];
     for (out, &x) in c.iter_mut().zip(p) {
         let q = x as f64 / v;
-        if q.abs() > COORD_LIMIT {
-            return None;
+        if q.is_nan() || q.abs() > COORD_LIMIT {
+            return None; // beyond the range, or not finite
         }
         let t = q as i64;
         *out = (if (t as f64) > q { t - 1 } else { t }) as i32;
@@ -72,8 +78,10 @@ pub fn voxel_downsample(points: &[Point], voxel_size: f64) -> Result<VoxelGrid> 
     let packer = Packer::new(&coords);
     let first = if packer.total_bits() <= 64 {
         let keys: Vec<u64> = coords.par_iter().map(|c| packer.pack(c) as u64).collect();
-        let sorted = sort_by_key_then(&keys, |a, b| a.cmp(&b));
-        run_heads(&sorted)
+        match first_by_hash(&keys) {
+            Some(first) => first,
+            None => run_heads(&sort_by_key_then(&keys, |a, b| a.cmp(&b))),
+        }
     } else {
         let mut items: Vec<(u128, u32)> = coords
             .par_iter()
@@ -97,6 +105,75 @@ pub fn voxel_downsample(points: &[Point], voxel_size: f64) -> Result<VoxelGrid> 
         indices,
         coords: kept,
     })
+}
+
+/// Points per hash-map task of [`first_by_hash`].
+const HASH_CHUNK: usize = 1 << 15;
+
+/// The first index of every distinct key, by per-chunk hash maps merged by the smaller
+/// index (so the thread count does not matter). Many points share a voxel in a raw scan;
+/// when a chunk has more than a quarter distinct keys, the sort is the better tool and
+/// this returns None.
+fn first_by_hash(keys: &[u64]) -> Option<Vec<u32>> {
+    let head = &keys[..keys.len().min(HASH_CHUNK)];
+    let mut probe = FirstIndex::default();
+    probe.reserve(head.len() / 4);
+    for (i, &k) in head.iter().enumerate() {
+        probe.entry(k).or_insert(i as u32);
+        if probe.len() > head.len() / 4 {
+            return None;
+        }
+    }
+    let merged = keys
+        .par_chunks(HASH_CHUNK)
+        .enumerate()
+        .skip(1)
+        .map(|(c, chunk)| {
+            let mut m = FirstIndex::default();
+            for (i, &k) in chunk.iter().enumerate() {
+                m.entry(k).or_insert((c * HASH_CHUNK + i) as u32);
+            }
+            m
+        })
+        .reduce(FirstIndex::default, |a, b| {
+            let (mut big, small) = if a.len() >= b.len() { (a, b) } else { (b, a) };
+            for (k, i) in small {
+                big.entry(k).and_modify(|x| *x = (*x).min(i)).or_insert(i);
+            }
+            big
+        });
+    for (k, i) in merged {
+        probe.entry(k).and_modify(|x| *x = (*x).min(i)).or_insert(i);
+    }
+    let mut first: Vec<u32> = probe.into_values().collect();
+    first.par_sort_unstable();
+    Some(first)
+}
+
+/// Key -> first index, hashed by splitmix64's finaliser (packed voxel keys are small,
+/// structured integers; SipHash would cost more than the rest of the pass).
+type FirstIndex = HashMap<u64, u32, BuildHasherDefault<Mix>>;
+
+#[derive(Default)]
+struct Mix(u64);
+
+impl Hasher for Mix {
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(self.0 ^ b as u64);
+        }
+    }
+
+    fn write_u64(&mut self, k: u64) {
+        let mut z = k.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        self.0 = z ^ (z >> 31);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 /// The index of the first item of every run of equal keys in a sorted slice.
@@ -171,6 +248,30 @@ mod tests {
         let g = voxel_downsample(&pts, 0.1).unwrap();
         assert_eq!(g.indices, vec![0, 1, 3]);
         assert_eq!(g.coords, vec![[0, 0, 0], [10, 0, 0], [-1, 0, 0]]);
+    }
+
+    #[test]
+    #[ignore]
+    fn hash_against_sort_times() {
+        let mut rng = crate::rng::SplitMix64::new(5);
+        let pts: Vec<Point> = (0..258_000)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 0.85))
+            .collect();
+        let coords = voxel_coords(&pts, 0.05).unwrap();
+        let packer = Packer::new(&coords);
+        let keys: Vec<u64> = coords.iter().map(|c| packer.pack(c) as u64).collect();
+        for _ in 0..5 {
+            let t = std::time::Instant::now();
+            let a = run_heads(&sort_by_key_then(&keys, |a, b| a.cmp(&b)));
+            let ts = t.elapsed();
+            let t = std::time::Instant::now();
+            let b = first_by_hash(&keys).unwrap();
+            let th = t.elapsed();
+            let mut a = a;
+            a.sort_unstable();
+            assert_eq!(a, b);
+            eprintln!("sort {ts:?} hash {th:?} voxels {}", b.len());
+        }
     }
 
     #[test]

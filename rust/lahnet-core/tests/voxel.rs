@@ -47,3 +47,25 @@ fn large_cloud_matches_oracle() {
         oracle(&points, 0.025)
     );
 }
+
+#[test]
+fn scan_sized_clouds_match_oracle_on_any_thread_count() {
+    // Raw-scan shape: many points per voxel (the hash path), then a cloud whose first
+    // chunk is dense but whose later points spread over many voxels.
+    let mut rng = lahnet_core::rng::SplitMix64::new(5);
+    let dense: Vec<Point> = (0..300_000)
+        .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 1.5))
+        .collect();
+    let mut mixed = dense[..40_000].to_vec();
+    mixed.extend((0..200_000).map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 30.0 - 10.0)));
+    for (points, v) in [(&dense, 0.05), (&dense, 0.3), (&mixed, 0.05)] {
+        let g = voxel_downsample(points, v).unwrap();
+        assert_eq!(g.indices, oracle(points, v));
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(|| voxel_downsample(points, v).unwrap());
+        assert_eq!(one, g);
+    }
+}
