@@ -680,24 +680,27 @@ mod tests {
     use crate::ransac::test_scene::scene;
     use crate::se3::Rigid;
 
+    fn assert_near(transform: &[[f64; 4]; 4], truth: &Rigid) {
+        for (row, want) in transform.iter().zip(&truth.to_matrix()) {
+            for (v, w) in row.iter().zip(want) {
+                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
+            }
+        }
+    }
+
+    fn on_one_thread<T: Send>(f: impl FnOnce() -> T + Send) -> T {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+        pool.unwrap().install(f)
+    }
+
     #[test]
     fn recovers_the_transform_at_95_percent_outliers_on_any_thread_count() {
         let (src, tgt, corr, truth) = scene(3000, 0.95, 3);
         let prm = Sc2Params::default();
         let out = sc2(&src, &tgt, &corr, &prm).unwrap();
         assert!(out.result.success);
-        let expect = truth.to_matrix();
-        for (row, want) in out.result.transform.iter().zip(&expect) {
-            for (v, w) in row.iter().zip(want) {
-                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
-            }
-        }
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(|| sc2(&src, &tgt, &corr, &prm).unwrap());
-        assert_eq!(one, out);
+        assert_near(&out.result.transform, &truth);
+        assert_eq!(on_one_thread(|| sc2(&src, &tgt, &corr, &prm).unwrap()), out);
     }
 
     #[test]
@@ -724,19 +727,9 @@ mod tests {
         assert_eq!(out.result.inliers.len(), 3000);
         let n = out.result.inliers.iter().filter(|&&b| b).count();
         assert!((1100..=1300).contains(&n), "{n} inliers");
-        let expect = truth.to_matrix();
-        for (row, want) in out.result.transform.iter().zip(&expect) {
-            for (v, w) in row.iter().zip(want) {
-                assert!((v - w).abs() < 1e-3, "{row:?} vs {want:?}");
-            }
-        }
+        assert_near(&out.result.transform, &truth);
         assert!(out.alternatives.iter().all(|a| a.inliers.len() == 3000));
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(|| sc2(&src, &tgt, &corr, &prm).unwrap());
-        assert_eq!(one, out);
+        assert_eq!(on_one_thread(|| sc2(&src, &tgt, &corr, &prm).unwrap()), out);
     }
 
     #[test]

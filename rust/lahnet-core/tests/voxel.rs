@@ -30,42 +30,40 @@ proptest! {
             let expect = points[i as usize].map(|x| (x as f64 / v).floor() as i32);
             prop_assert_eq!(*c, expect);
         }
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap()
-            .install(|| voxel_downsample(&points, v).unwrap());
-        prop_assert_eq!(one, g);
+        prop_assert_eq!(on_one_thread(&points, v), g);
     }
 }
 
-#[test]
-fn large_cloud_matches_oracle() {
-    let mut rng = lahnet_core::rng::SplitMix64::new(3);
-    let points: Vec<Point> = (0..200_000)
-        .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
-        .collect();
-    assert_eq!(
-        voxel_downsample(&points, 0.025).unwrap().indices,
-        oracle(&points, 0.025)
-    );
+/// `voxel_downsample` on a one-thread pool.
+fn on_one_thread(points: &[Point], v: f64) -> lahnet_core::VoxelGrid {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build();
+    pool.unwrap()
+        .install(|| voxel_downsample(points, v).unwrap())
 }
 
 #[test]
-fn scan_sized_clouds_match_oracle_on_any_thread_count() {
-    // Raw-scan shape: many points per voxel (the hash path), then a cloud whose first
-    // chunk is dense but whose later points spread over many voxels.
+fn large_clouds_match_oracle_on_any_thread_count() {
+    // A sparse cloud (most voxels hold one point: the sort), a raw-scan-shaped one (many
+    // points per voxel: the hash maps), and one whose first chunk is dense but whose later
+    // points spread over many voxels.
     let mut rng = lahnet_core::rng::SplitMix64::new(5);
-    let dense: Vec<Point> = (0..300_000)
-        .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 1.5))
-        .collect();
+    let mut cloud = |n: usize, side: f32, shift: f32| -> Vec<Point> {
+        (0..n)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * side - shift))
+            .collect()
+    };
+    let sparse = cloud(200_000, 3.0, 0.0);
+    let dense = cloud(300_000, 1.5, 0.0);
     let mut mixed = dense[..40_000].to_vec();
-    mixed.extend((0..200_000).map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 30.0 - 10.0)));
-    for (points, v) in [(&dense, 0.05), (&dense, 0.3), (&mixed, 0.05)] {
+    mixed.extend(cloud(200_000, 30.0, 10.0));
+    for (points, v) in [
+        (&sparse, 0.025),
+        (&dense, 0.05),
+        (&dense, 0.3),
+        (&mixed, 0.05),
+    ] {
         let g = voxel_downsample(points, v).unwrap();
         assert_eq!(g.indices, oracle(points, v));
-        let one = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .build()
-            .unwrap()
-            .install(|| voxel_downsample(points, v).unwrap());
-        assert_eq!(one, g);
+        assert_eq!(on_one_thread(points, v), g);
     }
 }
