@@ -150,6 +150,8 @@ class Registration:
             "correspondences": len(self.correspondences),
             "ransac_iterations": self.ransac.iterations,
             "ransac_success": self.ransac.success,
+            # sc2's sampled first pass decided the estimate (register's shortcut)
+            "sc2_sampled": bool(getattr(self.ransac, "sampled", False)),
             "icp_iterations": None if self.icp is None else self.icp.iterations,
             "search_yaw_deg": self.search_yaw,
             "search_scores": self.search_scores,
