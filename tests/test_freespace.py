@@ -291,10 +291,10 @@ def test_rivals_widen_the_free_space_pool_on_a_real_pair(real_pair, monkeypatch)
     full: list[tuple[int, int]] = []
     score = rs._score
 
-    def spy(*args):  # records the candidates scored in full and the runner-ups asked for
+    def spy(*args, **kw):  # records the candidates scored in full and the runner-ups asked for
         if list(args[7][:2]) == [0, 9]:
             full.append((int(args[7][2]), args[9] if len(args) > 9 else 0))
-        return score(*args)
+        return score(*args, **kw)
 
     monkeypatch.setattr(rs, "_score", spy)
     r = rs.search(model, src, p.target, voxel_size=0.05, free_space=True, free_space_rivals=True)
