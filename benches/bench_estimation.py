@@ -206,10 +206,9 @@ def bench_ransac(rows: list, root: Path, count: int, o3d) -> None:
 def bench_sc2(rows: list, root: Path, count: int) -> None:
     """sc2 (full, and with register's sampled first pass: 1000 matches, a fifth inliers) vs
     our RANSAC (50k cap) on the same contaminated real pairs, 70-99 % outliers."""
-    from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, SAMPLE_SHARE
+    from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, sampled_pass
 
-    m = REGISTER_SC2_SAMPLE
-    sampled = {"sample": m, "sample_inliers": int(np.ceil(SAMPLE_SHARE * m))}
+    sampled = sampled_pass(REGISTER_SC2_SAMPLE)
     cases = list(contaminated_pairs(root, count, shares=(0.7, 0.8, 0.9, 0.95, 0.97, 0.99)))
     print(f"\nsc2 vs ransac on {len(cases)} contaminated real pairs (5000 correspondences)")
     print(

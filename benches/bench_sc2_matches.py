@@ -23,7 +23,7 @@ import numpy as np
 
 import lahnet_rs as lr
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, SAMPLE_SHARE
+from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, sampled_pass
 
 
 def main() -> int:
@@ -35,8 +35,7 @@ def main() -> int:
     ap.add_argument("--compat-distance", type=float)
     args = ap.parse_args()
     lr.set_num_threads(args.threads)
-    m = REGISTER_SC2_SAMPLE
-    sampled = {"sample": m, "sample_inliers": int(np.ceil(SAMPLE_SHARE * m))}
+    sampled = sampled_pass(REGISTER_SC2_SAMPLE)
     files = sorted((Path(args.out) / "features").glob("*.npz"), key=lambda p: int(p.stem))
     rows = []
     for f in files[: args.pairs]:

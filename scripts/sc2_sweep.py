@@ -25,6 +25,7 @@ import numpy as np
 import lahnet_rs as lr
 from lahnet_rs.evaluate import EvalConfig, _sampled, benchmark_pairs, top_k
 from lahnet_rs.metrics import rmse_3dmatch
+from lahnet_rs.rotation_search import REGISTER_SC2_SAMPLE, sampled_pass
 
 # name -> (correspondence mode, sc2 keyword overrides); distances in metres at 5 cm voxels.
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -53,7 +54,7 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "judged-top": ("top", {"judged": True}),
     "pick": ("pick", {}),
     # register's shortcut estimate: a first pass on 1000 matches, kept at a fifth inliers
-    "sampled": ("all", {"sample": 1000, "sample_inliers": 200}),
+    "sampled": ("all", sampled_pass(REGISTER_SC2_SAMPLE)),
     "sampled10": ("all", {"sample": 1000, "sample_inliers": 100}),
 }
 

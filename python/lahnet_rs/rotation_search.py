@@ -79,6 +79,13 @@ SHORTCUT_RATIO = 0.4
 REGISTER_SC2_SAMPLE = 1000
 SAMPLE_SHARE = 0.2
 
+
+def sampled_pass(sample: int) -> dict[str, int]:
+    """``lr.sc2``'s keywords for a first pass on ``sample`` matches that stops at
+    ``SAMPLE_SHARE`` of them inliers (0: none)."""
+    return {"sample": sample, "sample_inliers": int(np.ceil(SAMPLE_SHARE * sample))}
+
+
 #: With ``free_space``: the candidates in the running have at least this share of the best
 #: candidate's inliers; the one of them with the fewest free-space violations is kept.
 FREE_SPACE_SHARE = 0.5
@@ -231,16 +238,8 @@ def _score(
     if len(c) < 3:
         return Scored(0, si, ti, c)
     if scorer == "sc2":
-        stop = int(np.ceil(SAMPLE_SHARE * sample))
-        est = sc2(
-            pts[si],
-            tp[ti],
-            c,
-            distance=distance,
-            alternatives=alternatives,
-            sample=sample,
-            sample_inliers=stop,
-        )
+        opts = sampled_pass(sample)
+        est = sc2(pts[si], tp[ti], c, distance=distance, alternatives=alternatives, **opts)
     else:
         seed = int(rng.integers(1 << 31))
         est = ransac(pts[si], tp[ti], c, distance=distance, max_iterations=10_000, seed=seed)

@@ -3,6 +3,17 @@
 //! Written out here (instead of taken from `rand`) so that a seed keeps giving the same
 //! projections and hence the same windows across dependency upgrades.
 
+/// SplitMix64's Weyl increment.
+pub const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function: a bijective 64-bit mix (also a good integer hash).
+#[inline]
+pub fn finalize(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// SplitMix64 (Steele, Lea & Flood 2014): a 64-bit state advanced by a Weyl sequence.
 #[derive(Debug, Clone)]
 pub struct SplitMix64 {
@@ -15,11 +26,8 @@ impl SplitMix64 {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.state = self.state.wrapping_add(GOLDEN);
+        finalize(self.state)
     }
 
     /// Uniform in `[0, 1)` with 53 random bits.

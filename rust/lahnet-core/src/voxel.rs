@@ -3,6 +3,7 @@
 
 use crate::error::{invalid, Error, Result};
 use crate::points::{check_finite, check_len, Point};
+use crate::rng::{finalize, GOLDEN};
 use crate::sort::sort_by_key_then;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -136,18 +137,23 @@ fn first_by_hash(keys: &[u64]) -> Option<Vec<u32>> {
             m
         })
         .reduce(FirstIndex::default, |a, b| {
-            let (mut big, small) = if a.len() >= b.len() { (a, b) } else { (b, a) };
-            for (k, i) in small {
-                big.entry(k).and_modify(|x| *x = (*x).min(i)).or_insert(i);
+            if a.len() >= b.len() {
+                keep_first(a, b)
+            } else {
+                keep_first(b, a)
             }
-            big
         });
-    for (k, i) in merged {
-        probe.entry(k).and_modify(|x| *x = (*x).min(i)).or_insert(i);
-    }
-    let mut first: Vec<u32> = probe.into_values().collect();
+    let mut first: Vec<u32> = keep_first(probe, merged).into_values().collect();
     first.par_sort_unstable();
     Some(first)
+}
+
+/// `into` with `from`'s keys added, each at the smaller of its two indices.
+fn keep_first(mut into: FirstIndex, from: FirstIndex) -> FirstIndex {
+    for (k, i) in from {
+        into.entry(k).and_modify(|x| *x = (*x).min(i)).or_insert(i);
+    }
+    into
 }
 
 /// Key -> first index, hashed by splitmix64's finaliser (packed voxel keys are small,
@@ -165,10 +171,7 @@ impl Hasher for Mix {
     }
 
     fn write_u64(&mut self, k: u64) {
-        let mut z = k.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        self.0 = z ^ (z >> 31);
+        self.0 = finalize(k.wrapping_add(GOLDEN));
     }
 
     fn finish(&self) -> u64 {
