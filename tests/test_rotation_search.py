@@ -311,3 +311,43 @@ def test_with_an_interaction_transformer_each_copy_meets_its_own_target(tiny_mod
         np.testing.assert_allclose(f, wf, atol=1e-5)
         np.testing.assert_allclose(tf, wtf, atol=1e-5)
     assert not np.allclose(tfs[0], tfs[1], atol=1e-4)  # partners differ per copy
+
+
+def test_the_backward_search_reuses_the_forward_ones_descriptions(real_pair, monkeypatch):
+    """Two-sided register's backward search takes the forward search's descriptions of the
+    unturned clouds and their up estimates (roles swapped): the same result as describing
+    and levelling again. Descriptions of other voxels are not taken."""
+    import lahnet_rs.rotation_search as rs
+
+    p = real_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    turned = (p.source @ yaw_rotations(12)[5].T).astype(np.float32)
+    fwd = search(model, turned, p.target, voxel_size=0.05, sc2_sample=1000)
+    assert not fwd.shortcut and all(d is not None and d.up is not None for d in fwd.described)
+    fresh = search(model, p.target, turned, voxel_size=0.05, sc2_sample=1000)
+    calls = []
+    spy = rs._features
+    monkeypatch.setattr(rs, "_features", lambda *a, **k: calls.append(len(a[1])) or spy(*a, **k))
+    back = search(
+        model, p.target, turned, voxel_size=0.05, sc2_sample=1000, known=fwd.described[::-1]
+    )
+    assert calls[0] == 12  # the yaw copies first: the unturned pair was not described again
+    assert back.scores == fresh.scores and back.coarse_scores == fresh.coarse_scores
+    for a, b in [
+        (back.src_points, fresh.src_points),
+        (back.src_features, fresh.src_features),
+        (back.tgt_features, fresh.tgt_features),
+        (back.scored.transform, fresh.scored.transform),
+    ]:
+        np.testing.assert_array_equal(a, b)
+    # the other cloud's description: its voxels differ, so it is ignored
+    calls.clear()
+    other = search(model, p.target, turned, voxel_size=0.05, sc2_sample=1000, known=fwd.described)
+    assert calls[0] == 1 and other.scores == fresh.scores
+    monkeypatch.setattr(rs, "_features", spy)
+    # and through register: the same registration as without reuse
+    reg = lr.register(turned, p.target)
+    monkeypatch.setattr(rs, "_matching", lambda cloud, v, known: None)
+    again = lr.register(turned, p.target)
+    np.testing.assert_array_equal(reg.transform, again.transform)
+    assert reg.reversed == again.reversed

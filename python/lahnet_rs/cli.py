@@ -350,6 +350,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "shortcut": not args.no_shortcut,
         "free_space": args.free_space,
         "free_space_rivals": args.free_space_rivals,
+        "yaw_prior": args.yaw_candidates == "walls",
     }
 
 
@@ -361,9 +362,17 @@ def _search_args(
     rivals: bool | None = False,
 ) -> None:
     """--rotation-search (its default and help differ by command), --reorient, --level,
-    --search-scorer, --no-shortcut, --free-space and --free-space-rivals (their defaults
-    differ by command)."""
+    --search-scorer, --no-shortcut, --free-space, --free-space-rivals (their defaults
+    differ by command) and --yaw-candidates."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
+    p.add_argument(
+        "--yaw-candidates",
+        choices=("grid", "walls"),
+        default="grid",
+        help="the search's yaws: the --rotation-search grid (grid), or four from the two "
+        "clouds' levelled wall normals where they show walls (walls: faster, but it "
+        "registered fewer dev-val pairs; docs/evaluation.md, 'Yaw prior')",
+    )
     p.add_argument(
         "--reorient",
         type=int,

@@ -27,6 +27,7 @@ from .rotation_search import (
     DEFAULT_SCORER,
     FREE_SPACE_SHARE,
     REGISTER_SC2_SAMPLE,
+    Described,
     SearchResult,
     check_options,
     search,
@@ -101,6 +102,8 @@ class Registration:
     reversed: bool = False
     # free_space: the kept estimate's free-space violations (None when not checked)
     search_violations: int | None = None
+    # the candidates were the wall prior's yaws (yaw_prior), not the grid's
+    search_prior: bool = False
 
     @property
     def fitness(self) -> float:
@@ -158,6 +161,7 @@ class Registration:
             "search_shortcut": self.search_shortcut,
             "reversed": self.reversed,
             "search_violations": self.search_violations,
+            "search_prior": self.search_prior,
             "timings_s": self.timings,
         }
 
@@ -297,6 +301,7 @@ def register(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = REGISTER_SC2_SAMPLE,
+    yaw_prior: bool = False,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -330,7 +335,11 @@ def register(
     ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches and keeps that
     estimate, refitted on all of them, when a fifth of the sample are its inliers (an easy
     pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
-    "A sampled first pass").
+    "A sampled first pass"). ``yaw_prior=True`` searches the four yaws that align the two
+    clouds' levelled walls (:mod:`lahnet_rs.yaw`) instead of the grid when both show walls:
+    a searched pair costs about 40 % less, but fewer dev-val pairs registered
+    (docs/evaluation.md, "Yaw prior"). The backward direction of ``two_sided`` reuses the
+    forward search's descriptions of the unturned clouds and their up estimates.
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -338,7 +347,9 @@ def register(
     sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
     if not isinstance(two_sided, bool):
         raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
-    check_options(level, search_scorer, "search_scorer", shortcut, free_space, free_space_rivals)
+    check_options(
+        level, search_scorer, "search_scorer", shortcut, free_space, free_space_rivals, yaw_prior
+    )
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
@@ -360,11 +371,13 @@ def register(
         free_space=free_space,
         free_space_rivals=free_space_rivals,
         sc2_sample=sample,
+        yaw_prior=yaw_prior,
     )
-    reg, sv, tv = one(src, tgt)
+    reg, sv, tv, described = one(src, tgt)
     if two_sided and not reg.search_shortcut:
         t0 = time.perf_counter()
-        back, bsv, btv = one(tgt, src)
+        # the roles swap: the forward search's target is the backward one's source
+        back, bsv, btv, _ = one(tgt, src, None if described is None else described[::-1])
         if (
             free_space_judge(reg, back)
             if free_space
@@ -404,10 +417,16 @@ class _OneWay:
     free_space: bool = False
     free_space_rivals: bool = False
     sc2_sample: int = 0
+    yaw_prior: bool = False
 
     def __call__(
-        self, src: npt.NDArray[np.float32], tgt: npt.NDArray[np.float32]
-    ) -> tuple[Registration, npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        self,
+        src: npt.NDArray[np.float32],
+        tgt: npt.NDArray[np.float32],
+        known: tuple[Described | None, Described | None] | None = None,
+    ) -> tuple[Registration, npt.NDArray[np.float32], npt.NDArray[np.float32], Any]:
+        """``known``: ``search(known=)``; the fourth value is the search's
+        ``SearchResult.described``."""
         t0 = time.perf_counter()
         r = search(
             self.net,
@@ -425,23 +444,25 @@ class _OneWay:
             free_space=self.free_space,
             free_space_rivals=self.free_space_rivals,
             sc2_sample=self.sc2_sample,
+            yaw_prior=self.yaw_prior,
+            known=known,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
-        steps = len(r.scores)
-        yaw, scores = (360.0 * r.index / steps, r.scores) if steps > 1 else (None, [])
-        if r.shortcut:
-            yaw, scores = None, r.scores
+        yaw = None if r.yaws is None else r.yaws[r.index]
+        scores = r.scores if r.yaws is not None or r.shortcut else []
         found = {
             "search_yaw": yaw,
             "search_scores": scores,
             "search_shortcut": r.shortcut,
             "search_violations": r.violations,
+            "search_prior": r.prior is not None and r.prior.usable,
         }
         t_feat = time.perf_counter() - t0
         reused = _search_estimate(r, self.estimator, self.mutual, self.num_points, self.ransac)
         if reused is not None:  # the search already ran register's estimator on these matches
             reg = _registration(*reused, {}, 2 * self.size, False, sv, tv)
-            return replace(reg, timings={"features": t_feat, **reg.timings}, **found), sv, tv
+            timings = {"features": t_feat, **reg.timings}
+            return replace(reg, timings=timings, **found), sv, tv, r.described
         rng = np.random.default_rng(self.seed)
         si = np.sort(rng.choice(len(sv), min(self.num_points, len(sv)), replace=False))
         ti = np.sort(rng.choice(len(tv), min(self.num_points, len(tv)), replace=False))
@@ -457,7 +478,7 @@ class _OneWay:
         reg = estimate(sv[si], tv[ti], pairs, **opts)
         timings = {"features": t_feat, "matching": t_match, **reg.timings}
         matching = "mutual" if self.mutual else "all"
-        return replace(reg, timings=timings, matching=matching, **found), sv, tv
+        return replace(reg, timings=timings, matching=matching, **found), sv, tv, r.described
 
 
 def two_sided_judge(

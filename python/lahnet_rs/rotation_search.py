@@ -23,6 +23,7 @@ from .ransac import Sc2Result
 if TYPE_CHECKING:
     from .ransac import RansacResult
     from .up import Up
+    from .yaw import YawPrior
 
 #: Candidates of ``register`` and ``lahnet evaluate`` (indoors): 30° yaw steps, so some
 #: candidate is within 15° of the true yaw, inside what the descriptors tolerate.
@@ -33,13 +34,24 @@ def yaw_rotations(steps: int, axis: int = 1) -> np.ndarray:
     """(steps, 3, 3) rotations by ``2 pi k / steps`` about coordinate ``axis``; the first
     is the identity."""
     steps = integer(steps, "rotation_search", minimum=1, maximum=360)
+    return yaws_about(grid_yaws(steps), axis)
+
+
+def grid_yaws(steps: int) -> list[float]:
+    """The ``steps`` evenly spaced yaws (degrees) from 0."""
+    return [360.0 * k / steps for k in range(steps)]
+
+
+def yaws_about(yaws: Any, axis: int = 1) -> np.ndarray:
+    """(len(yaws), 3, 3) rotations by each of ``yaws`` (degrees) about coordinate ``axis``:
+    a direction at angle ``phi`` in the plane of the two other coordinates (the first
+    towards the second) goes to ``phi + yaw``."""
     axis = integer(axis, "up_axis", minimum=0, maximum=2)
-    out = np.tile(np.eye(3), (steps, 1, 1))
+    t = np.radians(np.asarray(yaws, np.float64).reshape(-1))
+    out = np.tile(np.eye(3), (len(t), 1, 1))
     i, j = [a for a in range(3) if a != axis]
-    for k in range(steps):
-        t = 2 * np.pi * k / steps
-        c, s = np.cos(t), np.sin(t)
-        out[k, i, i], out[k, i, j], out[k, j, i], out[k, j, j] = c, -s, s, c
+    c, s = np.cos(t), np.sin(t)
+    out[:, i, i], out[:, i, j], out[:, j, i], out[:, j, j] = c, -s, s, c
     return out
 
 
@@ -103,6 +115,7 @@ def check_options(
     shortcut: Any = True,
     free_space: Any = False,
     free_space_rivals: Any = False,
+    yaw_prior: Any = False,
 ) -> None:
     """Refuses a flag that is not a bool, an unknown scorer (``scorer_name``: the caller's
     name for it, for the message) and ``free_space_rivals`` without ``free_space``."""
@@ -111,6 +124,7 @@ def check_options(
         ("shortcut", shortcut),
         ("free_space", free_space),
         ("free_space_rivals", free_space_rivals),
+        ("yaw_prior", yaw_prior),
     )
     for name, flag in flags:
         if not isinstance(flag, bool):
@@ -153,7 +167,11 @@ class SearchResult:
     the source onto the target); ``shortcut``: the unturned source agreed well enough that
     no yaw candidate was described (then ``scores`` holds its score alone and
     ``reorient_scores`` its re-orientations'); ``violations``: with ``free_space``, the kept
-    estimate's free-space violations (:func:`lahnet_rs.freespace.violations`)."""
+    estimate's free-space violations (:func:`lahnet_rs.freespace.violations`); ``yaws``:
+    each candidate's yaw (degrees; None without a search); ``prior``: the wall prior
+    (:mod:`lahnet_rs.yaw`) when asked for, whose yaws are the candidates when usable;
+    ``described``: the unturned source's and the target's :class:`Described` (each None
+    where not made), for ``search(known=)``."""
 
     src_points: np.ndarray
     src_features: np.ndarray
@@ -168,6 +186,9 @@ class SearchResult:
     scored: Scored | None = None
     shortcut: bool = False
     violations: int | None = None
+    yaws: list[float] | None = None
+    prior: YawPrior | None = None
+    described: tuple[Described | None, Described | None] | None = None
 
 
 def _features(
@@ -246,16 +267,28 @@ def _score(
     return Scored(int(est.inliers.sum()), si, ti, c, est)
 
 
-def _far(n: int, k: int) -> list[int]:
-    """Candidates more than one step from ``k`` on the circle of ``n`` yaws."""
-    return [j for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
+def _far(n: int, k: int, yaws: list[float] | None = None) -> list[int]:
+    """Candidates far from ``k``: more than one step away on the grid of ``n`` yaws, or,
+    for candidates at ``yaws`` (degrees, the wall prior's), more than 1.5 steps of the
+    default grid (45°) away."""
+    if yaws is None:
+        return [j for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
+    limit = 1.5 * 360.0 / DEFAULT_ROTATION_SEARCH
+    return [j for j in range(n) if _angle(yaws[j] - yaws[k]) > limit]
 
 
-def _to_score(coarse: list[int]) -> list[int]:
+def _angle(d: float) -> float:
+    """The absolute angle (degrees, 0 to 180) of a turn by ``d``."""
+    d = abs(d) % 360.0
+    return min(d, 360.0 - d)
+
+
+def _to_score(coarse: list[int], yaws: list[float] | None = None) -> list[int]:
     """Candidates to score in full: the coarse winner (with ``DECIDED_NEIGHBOURS``
-    neighbours) when it is clear (see ``CONFIDENT_RATIO``), else every one."""
+    neighbours in the list) when it is clear (see ``CONFIDENT_RATIO``; ``yaws``: see
+    :func:`_far`), else every one."""
     n, k = len(coarse), int(np.argmax(coarse))
-    far = [coarse[j] for j in _far(n, k)]
+    far = [coarse[j] for j in _far(n, k, yaws)]
     if far and coarse[k] >= CONFIDENT_INLIERS and coarse[k] >= CONFIDENT_RATIO * max(far):
         return sorted({(k + d) % n for d in range(-DECIDED_NEIGHBOURS, DECIDED_NEIGHBOURS + 1)})
     return list(range(n))
@@ -269,9 +302,9 @@ def _in_the_running(coarse: list[int], full: list[int]) -> list[int]:
     return [k for k in range(len(coarse)) if k not in full and coarse[k] >= cut]
 
 
-def _rival(scores: list[int], best: int) -> int | None:
-    """The best-scoring candidate more than one step from ``best`` (None without one)."""
-    far = [j for j in _far(len(scores), best) if scores[j] > 0]
+def _rival(scores: list[int], best: int, yaws: list[float] | None = None) -> int | None:
+    """The best-scoring candidate far from ``best`` (:func:`_far`; None without one)."""
+    far = [j for j in _far(len(scores), best, yaws) if scores[j] > 0]
     return max(far, key=lambda j: (scores[j], -j)) if far else None
 
 
@@ -292,6 +325,27 @@ def _prepare(
     return src, tgt, ti
 
 
+@dataclass(frozen=True, eq=False)  # compared by identity: fields hold arrays
+class Described:
+    """An unturned cloud's voxels and features as a search described them, and its up
+    estimate (None when the search did not level): a later search of the same two clouds
+    (two-sided ``register``'s backward one) uses them instead of describing again."""
+
+    points: np.ndarray
+    features: np.ndarray
+    up: Up | None = None
+
+
+def _matching(cloud: np.ndarray, voxel_size: float, known: Described | None) -> Described | None:
+    """``known`` when its voxels are exactly those ``cloud`` voxelises to, else None."""
+    from .geometry import voxelize
+
+    if known is None:
+        return None
+    _, index = voxelize(cloud, voxel_size)
+    return known if np.array_equal(cloud[index], known.points) else None
+
+
 def _shortcut(
     model: Any,
     src: np.ndarray,
@@ -302,11 +356,19 @@ def _shortcut(
     distance: float,
     seed: int,
     sample: int = 0,
+    known: tuple[Described | None, Described | None] = (None, None),
 ) -> tuple[_Track, bool, np.ndarray, np.ndarray]:
     """The unturned source scored with sc2: ``(track, agrees, tp, tf)``, ``agrees`` when
     enough of its matches are inliers (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's
-    description, to reuse; ``sample``: sc2's sampled first pass (:func:`_score`)."""
-    pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size)
+    description, to reuse; ``sample``: sc2's sampled first pass (:func:`_score`);
+    ``known``: the source's and the target's descriptions where already made (each
+    checked by :func:`_matching`)."""
+    ks, kt = known
+    if ks is not None and kt is not None:
+        pts, feats, tp, tfs = [ks.points], [ks.features], kt.points, [kt.features]
+    else:
+        told = None if kt is None else (kt.points, kt.features)
+        pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size, described=told)
     s = _score(
         pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2", sample=sample
     )
@@ -401,6 +463,8 @@ def search(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = 0,
+    yaw_prior: bool = False,
+    known: tuple[Described | None, Described | None] | None = None,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -438,14 +502,24 @@ def search(
     other sensor saw empty (:mod:`lahnet_rs.freespace`). ``free_space_rivals`` widens that
     pool: a decided coarse stage also scores in full the candidates with at least
     ``FREE_SPACE_SHARE`` of its best coarse score, and every sc2 score brings up to
-    ``FREE_SPACE_ALTERNATIVES`` distinct runner-up hypotheses."""
+    ``FREE_SPACE_ALTERNATIVES`` distinct runner-up hypotheses.
+
+    With ``yaw_prior`` the candidates are the wall prior's yaws (:mod:`lahnet_rs.yaw`: four
+    yaws from the clouds' levelled wall normals) when it is usable, and the ``steps`` grid
+    otherwise; ``SearchResult.yaws`` says which were searched.
+
+    ``known``: the unturned source's and target's :class:`Described` from an earlier search
+    of the same clouds (``SearchResult.described``, in that search's roles), used where
+    their voxels are exactly these clouds' (not with an Interaction Transformer, whose
+    features depend on the partner) instead of describing and levelling again: the same
+    result, less work."""
     from ._validate import as_device
     from .model import extract_features
-    from .up import estimate_up, leveling
+    from .up import leveling
 
     if device is not None:
         model = model.to(as_device(device))
-    check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals)
+    check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_prior)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -453,20 +527,32 @@ def search(
     src, tgt, ti = _prepare(source, target, voxel_size, num_points, seed)
     d = 2 * voxel_size if distance is None else float(distance)
     rounds = integer(reorient, "reorient", minimum=0, maximum=10)
-    described = None
+    partnered = getattr(model, "it", None) is not None  # features depend on the partner
+    ks, kt = (None, None) if known is None or partnered else known
+    ks, kt = _matching(src, voxel_size, ks), _matching(tgt, voxel_size, kt)
+    described = None if kt is None else (kt.points, kt.features)
+    desc_s = None
     if shortcut and scorer == "sc2":
         sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
         track, agrees, tp, tf = _shortcut(
-            model, src, tgt, voxel_size, ti, num_points, d, seed, sample
+            model, src, tgt, voxel_size, ti, num_points, d, seed, sample, (ks, kt)
         )
         if agrees:  # kept as it is: re-orienting it halves register's speed for +1 IR point
             return _result(track, [track], tp, [track.scored.count], shortcut=True)
         described = (tp, tf)
-    ups = None
-    if level:
-        ups = (estimate_up(src, voxel_size, axis), estimate_up(tgt, voxel_size, axis))
-        ls, lt = (leveling(u.direction, axis) for u in ups)
-        rots = np.einsum("ji,kjl,lm->kim", lt, rots, ls)  # L_t^T Y_k L_s
+        desc_s = (track.sp, track.sf)
+    ups, ls, lt, both = None, np.eye(3), np.eye(3), (None, None)
+    if level or yaw_prior:
+        both = (_up(src, voxel_size, axis, ks), _up(tgt, voxel_size, axis, kt))
+        if level:
+            ups = both
+            ls, lt = (leveling(u.direction, axis) for u in ups)
+    pr, prior_yaws = None, None
+    if yaw_prior:
+        pr = wall_prior(both, ls, lt, axis)
+        prior_yaws = list(pr.yaws) if pr.usable else None
+    yaws = grid_yaws(len(rots)) if prior_yaws is None else prior_yaws
+    rots = np.einsum("ji,kjl,lm->kim", lt, yaws_about(yaws, axis), ls)  # L_t^T Y_k L_s
     copies = [(src @ r.T).astype(np.float32) for r in rots]
     pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
     m = min(COARSE_POINTS, num_points)
@@ -474,7 +560,7 @@ def search(
         _score(pts[k], feats[k], tp, tfs[k], ti[:m], m, d, [seed, 8, k]).count
         for k in range(len(rots))
     ]
-    full = _to_score(coarse)
+    full = _to_score(coarse, prior_yaws)
     alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
     scored = {
         k: _score(pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts)
@@ -483,21 +569,52 @@ def search(
     scores = [scored[k].count if k in scored else 0 for k in range(len(rots))]
     best = int(np.argmax(scores))  # ties: the lowest index
     starts = [best]
-    rival = _rival(scores, best)
+    rival = _rival(scores, best, prior_yaws)
     if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
         starts.append(rival)
     tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
     again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer, alts)
     kept = again.reorient(tracks, rounds)
+    made = (desc_s, (tp, tfs[0]) if not partnered else None)
+    found = {
+        "coarse": coarse,
+        "ups": ups,
+        "yaws": yaws,
+        "prior": pr,
+        "described": tuple(_described(m, u) for m, u in zip(made, both, strict=True)),
+    }
     if not free_space:
-        return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups)
+        return _result(kept, tracks, tp, scores, **found)
     for k in _in_the_running(coarse, full) if free_space_rivals else []:
         scored[k] = _score(
             pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts
         )
     pool = tracks + [_Track(k, rots[k], s, pts[k], feats[k], tfs[k]) for k, s in scored.items()]
     kept, fewest = _least_free_space(pool, src, tgt, voxel_size, d)
-    return _result(kept, tracks, tp, scores, coarse=coarse, ups=ups, violations=fewest)
+    return _result(kept, tracks, tp, scores, **found, violations=fewest)
+
+
+def _up(cloud: np.ndarray, voxel_size: float, axis: int, known: Described | None) -> Up:
+    """The cloud's up estimate: the known one when there is one (same voxels, same axis)."""
+    from .up import estimate_up
+
+    if known is not None and known.up is not None:
+        return known.up
+    return estimate_up(cloud, voxel_size, axis)
+
+
+def _described(made: tuple[np.ndarray, np.ndarray] | None, up: Up | None) -> Described | None:
+    """A :class:`Described` of voxels and features (None when not made) with its up."""
+    return None if made is None else Described(made[0], made[1], up)
+
+
+def wall_prior(ups: tuple[Up, Up], ls: np.ndarray, lt: np.ndarray, axis: int) -> YawPrior:
+    """The wall prior (:mod:`lahnet_rs.yaw`) of the source and the target from their
+    planar normals (``ups``), each turned by its levelling (``ls``, ``lt``)."""
+    from .yaw import prior, wall_histogram
+
+    su, tu = ups
+    return prior(wall_histogram(su.normals, ls, axis), wall_histogram(tu.normals, lt, axis))
 
 
 def _least_free_space(
@@ -547,6 +664,9 @@ def _result(
     *,
     coarse: list[int] | None = None,
     ups: tuple[Up, Up] | None = None,
+    yaws: list[float] | None = None,
+    prior: YawPrior | None = None,
+    described: tuple[Described | None, Described | None] | None = None,
     shortcut: bool = False,
     violations: int | None = None,
 ) -> SearchResult:
@@ -563,6 +683,9 @@ def _result(
         rotation=kept.rot,
         reorient_scores=[t.history for t in tracks],
         ups=ups,
+        yaws=yaws,
+        prior=prior,
+        described=described,
         scored=kept.scored,
         shortcut=shortcut,
         violations=violations,

@@ -11,7 +11,7 @@ of the first window's reach: the mean shift then settles on a wall."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,11 +33,13 @@ MIN_SUPPORT = 30
 class Up:
     """The up direction (unit, in the hemisphere of the nominal axis), the planar normals
     that support it and whether it was estimated (False: the nominal axis, too little
-    support)."""
+    support); ``normals``: every planar normal found (the walls' give the yaw prior,
+    :mod:`lahnet_rs.yaw`)."""
 
     direction: np.ndarray
     support: int
     estimated: bool
+    normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
 
 
 def _normals(p: np.ndarray) -> np.ndarray:
@@ -70,10 +72,10 @@ def estimate_up(points: object, voxel_size: float, axis: int = 1) -> Up:
         near = np.abs(s) >= np.cos(np.radians(deg))
         support = int(near.sum())
         if support < MIN_SUPPORT:
-            return Up(e, support, False)
+            return Up(e, support, False, n)
         m = (n[near] * np.sign(s[near])[:, None]).sum(0)
         a = m / np.linalg.norm(m)
-    return Up(a, support, True)
+    return Up(a, support, True, n)
 
 
 def leveling(up: np.ndarray, axis: int = 1) -> np.ndarray:

@@ -1,0 +1,112 @@
+"""The wall prior (lahnet_rs.yaw): candidate yaws from two clouds' levelled wall normals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import lahnet_rs as lr
+from lahnet_rs.data import ThreeDMatchBenchmark
+from lahnet_rs.metrics import rre, rte
+from lahnet_rs.rotation_search import search, yaws_about
+from lahnet_rs.up import estimate_up, leveling
+from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram
+
+
+def _turn(d: float) -> float:
+    """The absolute angle (degrees) of a yaw by ``d``."""
+    d = abs(d) % 360.0
+    return min(d, 360.0 - d)
+
+
+def _walls(angles_deg: list[float], n: int, rng: np.random.Generator) -> np.ndarray:
+    """Unit normals of vertical walls facing ``angles_deg`` (in the x-z plane, y up; either
+    sign, 1° of noise), ``n`` per wall, and as many floor normals."""
+    out = [np.tile([0.0, 1.0, 0.0], (n, 1))]
+    for a in angles_deg:
+        t = np.radians(a + rng.normal(0, 1, n))
+        side = rng.choice([-1.0, 1.0], n)[:, None]
+        out.append(side * np.stack([np.cos(t), np.zeros(n), np.sin(t)], 1))
+    return np.concatenate(out)
+
+
+def test_the_prior_finds_the_yaw_between_two_rooms_walls():
+    """A rectangular room's walls (10° and 100°) seen turned by 37° about y: one of the
+    four candidates is the yaw; the peaks of a rectangular room are 90° apart."""
+    rng = np.random.default_rng(0)
+    src = _walls([10.0, 100.0], 400, rng)
+    tgt = src @ yaws_about([37.0])[0].T
+    h_s, h_t = wall_histogram(src, np.eye(3)), wall_histogram(tgt, np.eye(3))
+    assert int(np.argmax(h_s)) in (9, 10, 11, 99, 100, 101)
+    got = prior(h_s, h_t)
+    assert got.usable and len(got.yaws) == 4 and got.walls == (800, 800)
+    assert min(_turn(y - 37.0) for y in got.yaws) < 0.5
+    assert sorted(round(y) % 90 for y in got.yaws) == [37] * 4
+    assert _turn(got.yaws[1] - got.yaws[0]) == pytest.approx(180.0)
+
+
+def test_levelling_comes_before_the_histogram():
+    """The same walls in a cloud pitched by 25°: with its levelling the histogram is the
+    level cloud's; without it the walls no longer count as walls."""
+    rng = np.random.default_rng(1)
+    level = _walls([30.0, 120.0], 300, rng)
+    c, s = np.cos(np.radians(25)), np.sin(np.radians(25))
+    pitch = np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    tilted = level @ pitch.T
+    fix = leveling(pitch @ [0.0, 1.0, 0.0], 1)
+    np.testing.assert_allclose(wall_histogram(tilted, fix), wall_histogram(level, np.eye(3)))
+    assert wall_histogram(tilted, np.eye(3)).sum() < 0.8 * wall_histogram(level, np.eye(3)).sum()
+
+
+def test_a_prior_without_walls_or_without_a_peak_is_not_used():
+    rng = np.random.default_rng(2)
+    floor_only = np.tile([0.0, 1.0, 0.0], (500, 1))
+    h = wall_histogram(floor_only, np.eye(3))
+    none = prior(h, h)
+    assert none.walls == (0, 0) and not none.usable and none.yaws == ()
+    t = rng.uniform(0, 2 * np.pi, 5000)  # walls facing every way: a flat correlation
+    round_room = np.stack([np.cos(t), np.zeros_like(t), np.sin(t)], 1)
+    flat = prior(wall_histogram(round_room, np.eye(3)), wall_histogram(round_room, np.eye(3)))
+    assert flat.peak_ratio < MIN_PEAK_RATIO and not flat.usable
+    few = _walls([0.0], MIN_WALLS // 2, rng)
+    assert not prior(wall_histogram(few, np.eye(3)), wall_histogram(few, np.eye(3))).usable
+
+
+@pytest.fixture(scope="module")
+def turned_pair(real_dir: Path):
+    """The first real pair with its source turned 150° about y, and that pair's truth."""
+    p = next(iter(ThreeDMatchBenchmark(real_dir.parent, missing="skip")))
+    turn = yaws_about([150.0])[0]
+    src = (p.source @ turn.T).astype(np.float32)
+    truth = p.transform.copy()
+    truth[:3, :3] = truth[:3, :3] @ turn.T
+    return src, p.target, truth
+
+
+def test_a_real_pairs_walls_give_its_yaw(turned_pair):
+    src, tgt, truth = turned_pair
+    us, ut = estimate_up(src, 0.05), estimate_up(tgt, 0.05)
+    ls, lt = leveling(us.direction), leveling(ut.direction)
+    got = prior(wall_histogram(us.normals, ls), wall_histogram(ut.normals, lt))
+    assert got.usable
+    lev = lt @ truth[:3, :3] @ ls.T  # the truth between the levelled clouds: about a yaw
+    yaw = np.degrees(np.arctan2(lev[2, 0], lev[0, 0]))
+    assert min(_turn(y - yaw) for y in got.yaws) < 5
+
+
+def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
+    src, tgt, truth = turned_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    r = search(model, src, tgt, voxel_size=0.05, yaw_prior=True)
+    assert r.prior is not None and r.prior.usable and r.yaws == list(r.prior.yaws)
+    assert len(r.scores) == len(r.coarse_scores) == 4
+    reg = lr.register(src, tgt, yaw_prior=True, two_sided=False)
+    assert reg.search_prior and reg.to_json()["search_prior"] and len(reg.search_scores) == 4
+    assert reg.search_yaw in r.yaws
+    assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
+    grid = lr.register(src, tgt, two_sided=False)
+    assert not grid.search_prior and len(grid.search_scores) == 12
+    with pytest.raises(TypeError, match="yaw_prior"):
+        lr.register(src, tgt, yaw_prior="walls")
