@@ -10,7 +10,7 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import search, yaws_about
+from lahnet_rs.rotation_search import grid_yaws, search, yaws_about
 from lahnet_rs.up import estimate_up, leveling
 from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram
 
@@ -99,14 +99,21 @@ def test_a_real_pairs_walls_give_its_yaw(turned_pair):
 def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
     src, tgt, truth = turned_pair
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
-    r = search(model, src, tgt, voxel_size=0.05, yaw_prior=True)
+    r = search(model, src, tgt, voxel_size=0.05, yaw_candidates="walls")
     assert r.prior is not None and r.prior.usable and r.yaws == list(r.prior.yaws)
     assert len(r.scores) == len(r.coarse_scores) == 4
-    reg = lr.register(src, tgt, yaw_prior=True, two_sided=False)
+    reg = lr.register(src, tgt, yaw_candidates="walls", two_sided=False)
     assert reg.search_prior and reg.to_json()["search_prior"] and len(reg.search_scores) == 4
     assert reg.search_yaw in r.yaws
     assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
     grid = lr.register(src, tgt, two_sided=False)
     assert not grid.search_prior and len(grid.search_scores) == 12
-    with pytest.raises(TypeError, match="yaw_prior"):
-        lr.register(src, tgt, yaw_prior="walls")
+    snapped = search(model, src, tgt, voxel_size=0.05, yaw_candidates="snapped")
+    grid = grid_yaws(12)
+    moved = [k for k in range(12) if snapped.yaws[k] != grid[k]]
+    assert len(moved) == 4 and len(snapped.scores) == 12
+    for k in moved:  # each prior yaw took the grid slot nearest it
+        assert _turn(snapped.yaws[k] - grid[k]) <= 15
+    assert sorted(snapped.yaws[k] for k in moved) == sorted(y % 360 for y in r.prior.yaws)
+    with pytest.raises(ValueError, match="yaw_candidates"):
+        lr.register(src, tgt, yaw_candidates="prior")

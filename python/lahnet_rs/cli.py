@@ -22,6 +22,7 @@ from .rotation_search import (
     DEFAULT_SCORER,
     REGISTER_SC2_SAMPLE,
     SCORERS,
+    YAW_CANDIDATES,
 )
 from .threads import get_num_threads, set_num_threads
 
@@ -350,7 +351,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "shortcut": not args.no_shortcut,
         "free_space": args.free_space,
         "free_space_rivals": args.free_space_rivals,
-        "yaw_prior": args.yaw_candidates == "walls",
+        "yaw_candidates": args.yaw_candidates,
     }
 
 
@@ -367,11 +368,11 @@ def _search_args(
     p.add_argument("--rotation-search", type=int, default=default, help=help)
     p.add_argument(
         "--yaw-candidates",
-        choices=("grid", "walls"),
+        choices=YAW_CANDIDATES,
         default="grid",
-        help="the search's yaws: the --rotation-search grid (grid), or four from the two "
+        help="the search's yaws: the --rotation-search grid (grid); four from the two "
         "clouds' levelled wall normals where they show walls (walls: faster, but it "
-        "registered fewer dev-val pairs; docs/evaluation.md, 'Yaw prior')",
+        "registered fewer dev-val pairs); the grid with those snapped in (snapped)",
     )
     p.add_argument(
         "--reorient",

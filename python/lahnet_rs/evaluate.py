@@ -85,7 +85,7 @@ class EvalConfig:
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
     search_scorer: str = DEFAULT_SCORER  # what the search's full scores count
     shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
-    yaw_prior: bool = False  # the search's yaws from the clouds' walls when usable (yaw.py)
+    yaw_candidates: str = "grid"  # grid | walls | snapped: the search's yaws (yaw.py)
     # the search keeps the candidate that leaves the most free space empty (freespace.py):
     # 3DMatch fragments and KITTI scans are in their sensors' frames
     free_space: bool = True
@@ -151,7 +151,7 @@ class EvalConfig:
             self.shortcut,
             self.free_space,
             self.free_space_rivals,
-            self.yaw_prior,
+            self.yaw_candidates,
         )
         if self.estimate_on is None:  # after free_space_rivals: sc2's judged estimate
             judged = self.estimator == "sc2" and self.free_space_rivals
@@ -294,7 +294,7 @@ class Features:
             shortcut=self.cfg.shortcut,
             free_space=self.cfg.free_space,
             free_space_rivals=self.cfg.free_space_rivals,
-            yaw_prior=self.cfg.yaw_prior,
+            yaw_candidates=self.cfg.yaw_candidates,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

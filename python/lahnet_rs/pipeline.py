@@ -102,7 +102,7 @@ class Registration:
     reversed: bool = False
     # free_space: the kept estimate's free-space violations (None when not checked)
     search_violations: int | None = None
-    # the candidates were the wall prior's yaws (yaw_prior), not the grid's
+    # the wall prior's yaws were among the candidates (yaw_candidates walls or snapped)
     search_prior: bool = False
 
     @property
@@ -301,7 +301,7 @@ def register(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = REGISTER_SC2_SAMPLE,
-    yaw_prior: bool = False,
+    yaw_candidates: str = "grid",
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -335,11 +335,12 @@ def register(
     ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches and keeps that
     estimate, refitted on all of them, when a fifth of the sample are its inliers (an easy
     pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
-    "A sampled first pass"). ``yaw_prior=True`` searches the four yaws that align the two
-    clouds' levelled walls (:mod:`lahnet_rs.yaw`) instead of the grid when both show walls:
-    a searched pair costs about 40 % less, but fewer dev-val pairs registered
-    (docs/evaluation.md, "Yaw prior"). The backward direction of ``two_sided`` reuses the
-    forward search's descriptions of the unturned clouds and their up estimates.
+    "A sampled first pass"). ``yaw_candidates="walls"`` searches the four yaws that align the
+    two clouds' levelled walls (:mod:`lahnet_rs.yaw`) instead of the grid when both show
+    walls: a searched pair costs about 40 % less, but fewer dev-val pairs registered;
+    ``"snapped"`` puts those yaws into the grid (docs/evaluation.md, "Yaw prior"). The
+    backward direction of ``two_sided`` reuses the forward search's descriptions of the
+    unturned clouds and their up estimates.
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -348,7 +349,13 @@ def register(
     if not isinstance(two_sided, bool):
         raise TypeError(f"two_sided must be True or False, got {two_sided!r}")
     check_options(
-        level, search_scorer, "search_scorer", shortcut, free_space, free_space_rivals, yaw_prior
+        level,
+        search_scorer,
+        "search_scorer",
+        shortcut,
+        free_space,
+        free_space_rivals,
+        yaw_candidates,
     )
     net = resolve_model(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
@@ -371,7 +378,7 @@ def register(
         free_space=free_space,
         free_space_rivals=free_space_rivals,
         sc2_sample=sample,
-        yaw_prior=yaw_prior,
+        yaw_candidates=yaw_candidates,
     )
     reg, sv, tv, described = one(src, tgt)
     if two_sided and not reg.search_shortcut:
@@ -417,7 +424,7 @@ class _OneWay:
     free_space: bool = False
     free_space_rivals: bool = False
     sc2_sample: int = 0
-    yaw_prior: bool = False
+    yaw_candidates: str = "grid"
 
     def __call__(
         self,
@@ -444,7 +451,7 @@ class _OneWay:
             free_space=self.free_space,
             free_space_rivals=self.free_space_rivals,
             sc2_sample=self.sc2_sample,
-            yaw_prior=self.yaw_prior,
+            yaw_candidates=self.yaw_candidates,
             known=known,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features

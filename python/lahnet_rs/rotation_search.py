@@ -98,6 +98,11 @@ def sampled_pass(sample: int) -> dict[str, int]:
     return {"sample": sample, "sample_inliers": int(np.ceil(SAMPLE_SHARE * sample))}
 
 
+#: The search's yaw candidates (``yaw_candidates``): the grid, the wall prior's four yaws
+#: (:mod:`lahnet_rs.yaw`), or the grid with the prior's yaws snapped in.
+YAW_CANDIDATES = ("grid", "walls", "snapped")
+
+
 #: With ``free_space``: the candidates in the running have at least this share of the best
 #: candidate's inliers; the one of them with the fewest free-space violations is kept.
 FREE_SPACE_SHARE = 0.5
@@ -115,22 +120,26 @@ def check_options(
     shortcut: Any = True,
     free_space: Any = False,
     free_space_rivals: Any = False,
-    yaw_prior: Any = False,
+    yaw_candidates: Any = "grid",
 ) -> None:
     """Refuses a flag that is not a bool, an unknown scorer (``scorer_name``: the caller's
-    name for it, for the message) and ``free_space_rivals`` without ``free_space``."""
+    name for it, for the message) or ``yaw_candidates`` and ``free_space_rivals`` without
+    ``free_space``."""
     flags = (
         ("level", level),
         ("shortcut", shortcut),
         ("free_space", free_space),
         ("free_space_rivals", free_space_rivals),
-        ("yaw_prior", yaw_prior),
     )
     for name, flag in flags:
         if not isinstance(flag, bool):
             raise TypeError(f"{name} must be a bool, got {type(flag).__name__}")
     if scorer not in SCORERS:
         raise ValueError(f"{scorer_name} must be one of {', '.join(SCORERS)}, got {scorer!r}")
+    if yaw_candidates not in YAW_CANDIDATES:
+        raise ValueError(
+            f"yaw_candidates must be one of {', '.join(YAW_CANDIDATES)}, got {yaw_candidates!r}"
+        )
     if free_space_rivals and not free_space:
         raise ValueError("free_space_rivals widens the free-space pool: it needs free_space=True")
 
@@ -463,7 +472,7 @@ def search(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = 0,
-    yaw_prior: bool = False,
+    yaw_candidates: str = "grid",
     known: tuple[Described | None, Described | None] | None = None,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
@@ -504,9 +513,10 @@ def search(
     ``FREE_SPACE_SHARE`` of its best coarse score, and every sc2 score brings up to
     ``FREE_SPACE_ALTERNATIVES`` distinct runner-up hypotheses.
 
-    With ``yaw_prior`` the candidates are the wall prior's yaws (:mod:`lahnet_rs.yaw`: four
-    yaws from the clouds' levelled wall normals) when it is usable, and the ``steps`` grid
-    otherwise; ``SearchResult.yaws`` says which were searched.
+    ``yaw_candidates``: ``"grid"``, the ``steps`` grid; ``"walls"``, the wall prior's four
+    yaws (:mod:`lahnet_rs.yaw`, from the clouds' levelled wall normals) when it is usable;
+    ``"snapped"``, the grid with the prior's yaws in place of the grid yaws nearest them
+    (:func:`_candidates`); ``SearchResult.yaws`` says which were searched.
 
     ``known``: the unturned source's and target's :class:`Described` from an earlier search
     of the same clouds (``SearchResult.described``, in that search's roles), used where
@@ -519,7 +529,7 @@ def search(
 
     if device is not None:
         model = model.to(as_device(device))
-    check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_prior)
+    check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_candidates)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
         sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
@@ -542,16 +552,13 @@ def search(
         described = (tp, tf)
         desc_s = (track.sp, track.sf)
     ups, ls, lt, both = None, np.eye(3), np.eye(3), (None, None)
-    if level or yaw_prior:
+    if level or yaw_candidates != "grid":
         both = (_up(src, voxel_size, axis, ks), _up(tgt, voxel_size, axis, kt))
         if level:
             ups = both
             ls, lt = (leveling(u.direction, axis) for u in ups)
-    pr, prior_yaws = None, None
-    if yaw_prior:
-        pr = wall_prior(both, ls, lt, axis)
-        prior_yaws = list(pr.yaws) if pr.usable else None
-    yaws = grid_yaws(len(rots)) if prior_yaws is None else prior_yaws
+    pr = None if yaw_candidates == "grid" else wall_prior(both, ls, lt, axis)
+    yaws, prior_yaws = _candidates(len(rots), yaw_candidates, pr)
     rots = np.einsum("ji,kjl,lm->kim", lt, yaws_about(yaws, axis), ls)  # L_t^T Y_k L_s
     copies = [(src @ r.T).astype(np.float32) for r in rots]
     pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
@@ -606,6 +613,28 @@ def _up(cloud: np.ndarray, voxel_size: float, axis: int, known: Described | None
 def _described(made: tuple[np.ndarray, np.ndarray] | None, up: Up | None) -> Described | None:
     """A :class:`Described` of voxels and features (None when not made) with its up."""
     return None if made is None else Described(made[0], made[1], up)
+
+
+def _candidates(
+    steps: int, kind: str, pr: YawPrior | None
+) -> tuple[list[float], list[float] | None]:
+    """The yaws to search (degrees) and, when they are the wall prior's own, those yaws
+    again (for :func:`_far`; None: the grid's neighbours): ``"grid"`` the ``steps`` grid;
+    ``"walls"`` the prior's yaws; ``"snapped"`` the grid with each of the prior's yaws in
+    place of the grid yaw nearest it (within half a step; the higher peak first). Both
+    fall back to the grid when the prior is not usable."""
+    grid = grid_yaws(steps)
+    if kind == "grid" or pr is None or not pr.usable:
+        return grid, None
+    if kind == "walls":
+        return list(pr.yaws), list(pr.yaws)
+    step, taken = 360.0 / steps, set()
+    for y in pr.yaws:
+        k = int(np.round(y / step)) % steps
+        if k not in taken:
+            grid[k] = y % 360.0
+            taken.add(k)
+    return grid, None
 
 
 def wall_prior(ups: tuple[Up, Up], ls: np.ndarray, lt: np.ndarray, axis: int) -> YawPrior:
