@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -117,3 +118,19 @@ def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
     assert sorted(snapped.yaws[k] for k in moved) == sorted(y % 360 for y in r.prior.yaws)
     with pytest.raises(ValueError, match="yaw_candidates"):
         lr.register(src, tgt, yaw_candidates="prior")
+
+
+def test_the_cli_searches_the_walls_yaws_when_asked(turned_pair, tmp_path, capsys):
+    from lahnet_rs.cli import main
+
+    src, tgt, _ = turned_pair
+    np.save(tmp_path / "s.npy", src)
+    np.save(tmp_path / "t.npy", tgt)
+    args = ["register", str(tmp_path / "s.npy"), str(tmp_path / "t.npy"), "--one-sided"]
+    assert main([*args, "--yaw-candidates", "walls"]) == 0
+    assert "; 4 candidates)" in capsys.readouterr().out
+    assert main([*args, "--yaw-candidates", "walls", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["search_prior"] is True and len(out["search_scores"]) == 4
+    with pytest.raises(SystemExit):
+        main([*args, "--yaw-candidates", "prior"])

@@ -9,7 +9,7 @@ datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, `
 import importlib
 from typing import Any
 
-from . import freespace, gtlog, metrics, up
+from . import freespace, gtlog, metrics, up, yaw
 from ._native import LahnetError, __version__
 from .correspond import (
     knn,
@@ -79,6 +79,7 @@ __all__ = [
     "voxel_downsample",
     "voxelize",
     "window_rms_radius",
+    "yaw",
 ]
 
 # Names whose modules import torch: resolved on first access (PEP 562).

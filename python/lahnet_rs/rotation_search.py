@@ -34,7 +34,7 @@ def yaw_rotations(steps: int, axis: int = 1) -> np.ndarray:
     """(steps, 3, 3) rotations by ``2 pi k / steps`` about coordinate ``axis``; the first
     is the identity."""
     steps = integer(steps, "rotation_search", minimum=1, maximum=360)
-    return yaws_about(grid_yaws(steps), axis)
+    return _about(2 * np.pi * np.arange(steps) / steps, axis)
 
 
 def grid_yaws(steps: int) -> list[float]:
@@ -46,8 +46,12 @@ def yaws_about(yaws: Any, axis: int = 1) -> np.ndarray:
     """(len(yaws), 3, 3) rotations by each of ``yaws`` (degrees) about coordinate ``axis``:
     a direction at angle ``phi`` in the plane of the two other coordinates (the first
     towards the second) goes to ``phi + yaw``."""
+    return _about(np.radians(np.asarray(yaws, np.float64).reshape(-1)), axis)
+
+
+def _about(t: np.ndarray, axis: int) -> np.ndarray:
+    """Rotations by the angles ``t`` (radians) about coordinate ``axis``."""
     axis = integer(axis, "up_axis", minimum=0, maximum=2)
-    t = np.radians(np.asarray(yaws, np.float64).reshape(-1))
     out = np.tile(np.eye(3), (len(t), 1, 1))
     i, j = [a for a in range(3) if a != axis]
     c, s = np.cos(t), np.sin(t)
@@ -559,7 +563,13 @@ def search(
             ls, lt = (leveling(u.direction, axis) for u in ups)
     pr = None if yaw_candidates == "grid" else wall_prior(both, ls, lt, axis)
     yaws, prior_yaws = _candidates(len(rots), yaw_candidates, pr)
-    rots = np.einsum("ji,kjl,lm->kim", lt, yaws_about(yaws, axis), ls)  # L_t^T Y_k L_s
+    turns = np.stack(
+        [
+            rots[k] if k is not None else yaws_about([y], axis)[0]
+            for y, k in _on_grid(yaws, len(rots))
+        ]
+    )
+    rots = np.einsum("ji,kjl,lm->kim", lt, turns, ls)  # L_t^T Y_k L_s
     copies = [(src @ r.T).astype(np.float32) for r in rots]
     pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
     m = min(COARSE_POINTS, num_points)
@@ -635,6 +645,13 @@ def _candidates(
             grid[k] = y % 360.0
             taken.add(k)
     return grid, None
+
+
+def _on_grid(yaws: list[float], steps: int) -> list[tuple[float, int | None]]:
+    """Each yaw with its index on the ``steps`` grid (None when it is not a grid yaw), so
+    that a grid candidate is turned by exactly :func:`yaw_rotations`' matrix."""
+    grid = grid_yaws(steps)
+    return [(y, grid.index(y) if y in grid else None) for y in yaws]
 
 
 def wall_prior(ups: tuple[Up, Up], ls: np.ndarray, lt: np.ndarray, axis: int) -> YawPrior:
