@@ -6,10 +6,12 @@
 The first ``--pairs`` pairs (j - i > 1) of the dev scene's split that the shortcut does not
 keep (each is registered one-sided with the grid first; a kept pair is skipped). For each:
 wall time of ``lr.register`` one-sided with the grid and with the wall prior's yaws
-(``yaw_candidates="walls"``), then two-sided (the default) with the grid, the same with the
-backward search's reuse of the forward one's descriptions switched off, and with the walls;
-success against the ground truth (the benchmark's RMSE <= 0.2 m). Bundled weights, model
-loaded once, one run per cell, all in one process. Needs ../shared (the dev scene).
+(``yaw_candidates="walls"``), then two-sided with the backward direction always searched
+(as before ``CONFIDENT_FORWARD``), without and with the backward search's reuse of the
+forward one's descriptions, then two-sided as the default is (the grid; the backward only
+below ``CONFIDENT_FORWARD``) and with the walls; success against the ground truth (the
+benchmark's RMSE <= 0.2 m). Bundled weights, model loaded once, one run per cell, all in
+one process. Needs ../shared (the dev scene).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import numpy as np
 VARIANTS = {
     "grid one-sided": {"two_sided": False},
     "walls one-sided": {"two_sided": False, "yaw_candidates": "walls"},
-    "grid two-sided, no reuse": {},
+    "always back, no reuse": {},
+    "always back": {},
     "grid two-sided": {},
     "walls two-sided": {"yaw_candidates": "walls"},
 }
@@ -38,6 +41,7 @@ def main() -> None:
     import torch
 
     import lahnet_rs as lr
+    import lahnet_rs.pipeline as pl
     import lahnet_rs.rotation_search as rs
     from lahnet_rs.evaluate import EvalConfig, benchmark_pairs
     from lahnet_rs.metrics import rmse_3dmatch
@@ -47,11 +51,11 @@ def main() -> None:
     lr.set_num_threads(args.threads)
     cfg = EvalConfig(split=args.split, benchmark=args.benchmark, method="fpfh", out="unused")
     model = resolve_model("default")
-    reuse = rs._matching
+    reuse, confident = rs._matching, pl.CONFIDENT_FORWARD
     times: dict[str, list[float]] = {k: [] for k in VARIANTS}
     ok: dict[str, int] = dict.fromkeys(VARIANTS, 0)
     print(f"{args.split} {args.benchmark}, {args.threads} threads; seconds per pair")
-    print("key  " + "  ".join(f"{k:>24}" for k in VARIANTS))
+    print("key  " + "  ".join(f"{k:>22}" for k in VARIANTS))
     for pair in benchmark_pairs(cfg):
         if pair.j - pair.i <= 1 or len(times["grid one-sided"]) == args.pairs:
             continue
@@ -61,13 +65,14 @@ def main() -> None:
         cells = []
         for name, kw in VARIANTS.items():
             rs._matching = (lambda cloud, v, known: None) if "no reuse" in name else reuse
+            pl.CONFIDENT_FORWARD = 2.0 if "always" in name else confident
             t0 = time.perf_counter()
             reg = lr.register(src, tgt, model=model, **kw)
             times[name].append(time.perf_counter() - t0)
             right = rmse_3dmatch(reg.transform, pair.transform, pair.info) <= 0.2
             ok[name] += bool(right)
-            cells.append(f"{times[name][-1]:>22.3f} {'y' if right else 'n'}")
-        rs._matching = reuse
+            cells.append(f"{times[name][-1]:>20.3f} {'y' if right else 'n'}")
+        rs._matching, pl.CONFIDENT_FORWARD = reuse, confident
         print(f"{pair.key:<5}" + "  ".join(cells), flush=True)
     print(f"median of {len(times['grid one-sided'])} pairs (registered):")
     for name, ts in times.items():

@@ -345,9 +345,31 @@ def test_the_backward_search_reuses_the_forward_ones_descriptions(real_pair, mon
     other = search(model, p.target, turned, voxel_size=0.05, sc2_sample=1000, known=fwd.described)
     assert calls[0] == 1 and other.scores == fresh.scores
     monkeypatch.setattr(rs, "_features", spy)
-    # and through register: the same registration as without reuse
+    # and through register (backward always searched): the same as without reuse
+    import lahnet_rs.pipeline as pl
+
+    monkeypatch.setattr(pl, "CONFIDENT_FORWARD", 1.01)
     reg = lr.register(turned, p.target)
     monkeypatch.setattr(rs, "_matching", lambda cloud, v, known: None)
     again = lr.register(turned, p.target)
+    assert reg.backward_searched and again.backward_searched
     np.testing.assert_array_equal(reg.transform, again.transform)
     assert reg.reversed == again.reversed
+
+
+def test_a_confident_forward_estimate_is_not_searched_backwards(real_pair, monkeypatch):
+    """The turned real pair overlaps well: the forward search's estimate has a large share of
+    inliers, so two-sided register keeps it without searching the other way."""
+    import lahnet_rs.pipeline as pl
+
+    p = real_pair
+    turned = (p.source @ yaw_rotations(12)[5].T).astype(np.float32)
+    fwd = lr.register(turned, p.target, two_sided=False)
+    assert not fwd.search_shortcut and fwd.inlier_ratio >= pl.CONFIDENT_FORWARD
+    two = lr.register(turned, p.target)
+    assert not two.backward_searched and not two.reversed and "two_sided" not in two.timings
+    np.testing.assert_array_equal(two.transform, fwd.transform)
+    assert two.to_json()["backward_searched"] is False
+    monkeypatch.setattr(pl, "CONFIDENT_FORWARD", fwd.inlier_ratio + 1e-9)
+    both = lr.register(turned, p.target)
+    assert both.backward_searched and both.to_json()["backward_searched"] is True

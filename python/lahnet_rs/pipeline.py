@@ -77,6 +77,10 @@ def icp(
 VERDICT_THRESHOLDS: dict[str, tuple[int, float]] = {"all": (100, 0.05), "mutual": (40, 0.05)}
 MIN_INLIERS, MIN_INLIER_RATIO = VERDICT_THRESHOLDS["all"]
 MIN_ICP_FITNESS = 0.05  # share of source points with a target point after ICP
+#: Two-sided ``register`` does not search the backward direction when at least this share
+#: of the forward estimate's correspondences are its inliers: no wrong forward estimate
+#: came near it (docs/evaluation.md, "Two-sided registration").
+CONFIDENT_FORWARD = 0.2
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,8 @@ class Registration:
     search_violations: int | None = None
     # the wall prior's yaws were among the candidates (yaw_candidates walls or snapped)
     search_prior: bool = False
+    # two-sided: the backward direction was searched (not when the forward one was confident)
+    backward_searched: bool = False
 
     @property
     def fitness(self) -> float:
@@ -162,6 +168,7 @@ class Registration:
             "reversed": self.reversed,
             "search_violations": self.search_violations,
             "search_prior": self.search_prior,
+            "backward_searched": self.backward_searched,
             "timings_s": self.timings,
         }
 
@@ -323,9 +330,11 @@ def register(
     full scores count (``"sc2"``: sc2 inliers among every nearest feature; ``"ransac"``);
     with ``shortcut`` an unturned source that already agrees well (40 % of its matches are
     sc2 inliers) is kept without the search. With ``two_sided``, a pair that needed the
-    search (no shortcut) is also registered the other way, target onto source, and the
+    search (no shortcut) is also registered the other way, target onto source, unless a
+    ``CONFIDENT_FORWARD`` share of the forward estimate's matches are its inliers, and the
     direction whose estimate fits tighter after ICP (:func:`two_sided_judge`) is kept
-    (``Registration.reversed``; docs/evaluation.md, "Two-sided registration").
+    (``Registration.reversed``, ``backward_searched``; docs/evaluation.md, "Two-sided
+    registration").
     ``free_space=True`` says both clouds are in their sensors' frames (sensor at the origin,
     as 3DMatch fragments and raw scans): the search then keeps, of its candidates with at
     least half the best one's inliers, the one that puts the fewest points in the space
@@ -381,7 +390,7 @@ def register(
         yaw_candidates=yaw_candidates,
     )
     reg, sv, tv, described = one(src, tgt)
-    if two_sided and not reg.search_shortcut:
+    if two_sided and not reg.search_shortcut and reg.inlier_ratio < CONFIDENT_FORWARD:
         t0 = time.perf_counter()
         # the roles swap: the forward search's target is the backward one's source
         back, bsv, btv, _ = one(tgt, src, None if described is None else described[::-1])
@@ -391,6 +400,7 @@ def register(
             else two_sided_judge(reg, sv, tv, back, bsv, btv, 2 * size)
         ):
             reg = _reverse(back)
+        reg = replace(reg, backward_searched=True)
         reg.timings["two_sided"] = time.perf_counter() - t0
     if refine:
         kw = {"max_distance": 2 * size, **(refine if isinstance(refine, dict) else {})}
