@@ -15,12 +15,7 @@ import numpy as np
 import lahnet_rs as lr
 from lahnet_rs.data.devsplit import dev_paths
 from lahnet_rs.up import estimate_up, leveling
-from lahnet_rs.yaw import prior, wall_histogram
-
-
-def _turn(d: float) -> float:
-    d = abs(d) % 360.0
-    return min(d, 360.0 - d)
+from lahnet_rs.yaw import prior, wall_histogram, yaw_gap
 
 
 def main() -> None:
@@ -50,8 +45,8 @@ def main() -> None:
                 yaw = np.degrees(np.arctan2(rot[2, 0], rot[0, 0]))
                 pr = prior(hists[r.j], hists[r.i])
                 usable += pr.usable
-                err.append(min((_turn(y - yaw) for y in pr.yaws), default=180.0))
-                grid.append(min(_turn(30.0 * k - yaw) for k in range(12)))
+                err.append(min((yaw_gap(y, yaw) for y in pr.yaws), default=180.0))
+                grid.append(min(yaw_gap(30.0 * k, yaw) for k in range(12)))
             e = np.array(err)
             within = " / ".join(f"{100 * np.mean(e <= x):.1f}" for x in (5, 10, 20))
             print(

@@ -13,13 +13,7 @@ from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
 from lahnet_rs.rotation_search import grid_yaws, search, yaws_about
 from lahnet_rs.up import estimate_up, leveling
-from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram
-
-
-def _turn(d: float) -> float:
-    """The absolute angle (degrees) of a yaw by ``d``."""
-    d = abs(d) % 360.0
-    return min(d, 360.0 - d)
+from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram, yaw_gap
 
 
 def _walls(angles_deg: list[float], n: int, rng: np.random.Generator) -> np.ndarray:
@@ -43,9 +37,15 @@ def test_the_prior_finds_the_yaw_between_two_rooms_walls():
     assert int(np.argmax(h_s)) in (9, 10, 11, 99, 100, 101)
     got = prior(h_s, h_t)
     assert got.usable and len(got.yaws) == 4 and got.walls == (800, 800)
-    assert min(_turn(y - 37.0) for y in got.yaws) < 0.5
+    assert min(yaw_gap(y, 37.0) for y in got.yaws) < 0.5
     assert sorted(round(y) % 90 for y in got.yaws) == [37] * 4
-    assert _turn(got.yaws[1] - got.yaws[0]) == pytest.approx(180.0)
+    assert yaw_gap(got.yaws[1], got.yaws[0]) == pytest.approx(180.0)
+    assert (yaw_gap(350, 10), yaw_gap(-90, 270), yaw_gap(0, 180), yaw_gap(725, 0)) == (
+        20,
+        0,
+        180,
+        5,
+    )
 
 
 def test_levelling_comes_before_the_histogram():
@@ -94,7 +94,7 @@ def test_a_real_pairs_walls_give_its_yaw(turned_pair):
     assert got.usable
     lev = lt @ truth[:3, :3] @ ls.T  # the truth between the levelled clouds: about a yaw
     yaw = np.degrees(np.arctan2(lev[2, 0], lev[0, 0]))
-    assert min(_turn(y - yaw) for y in got.yaws) < 5
+    assert min(yaw_gap(y, yaw) for y in got.yaws) < 5
 
 
 def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
@@ -114,7 +114,7 @@ def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
     moved = [k for k in range(12) if snapped.yaws[k] != grid[k]]
     assert len(moved) == 4 and len(snapped.scores) == 12
     for k in moved:  # each prior yaw took the grid slot nearest it
-        assert _turn(snapped.yaws[k] - grid[k]) <= 15
+        assert yaw_gap(snapped.yaws[k], grid[k]) <= 15
     assert sorted(snapped.yaws[k] for k in moved) == sorted(y % 360 for y in r.prior.yaws)
     with pytest.raises(ValueError, match="yaw_candidates"):
         lr.register(src, tgt, yaw_candidates="prior")

@@ -19,6 +19,7 @@ import numpy as np
 
 from ._validate import integer
 from .ransac import Sc2Result
+from .yaw import yaw_gap
 
 if TYPE_CHECKING:
     from .ransac import RansacResult
@@ -287,13 +288,7 @@ def _far(n: int, k: int, yaws: list[float] | None = None) -> list[int]:
     if yaws is None:
         return [j for j in range(n) if min(abs(j - k), n - abs(j - k)) > 1]
     limit = 1.5 * 360.0 / DEFAULT_ROTATION_SEARCH
-    return [j for j in range(n) if _angle(yaws[j] - yaws[k]) > limit]
-
-
-def _angle(d: float) -> float:
-    """The absolute angle (degrees, 0 to 180) of a turn by ``d``."""
-    d = abs(d) % 360.0
-    return min(d, 360.0 - d)
+    return [j for j in range(n) if yaw_gap(yaws[j], yaws[k]) > limit]
 
 
 def _to_score(coarse: list[int], yaws: list[float] | None = None) -> list[int]:

@@ -47,6 +47,12 @@ class YawPrior:
         return min(self.walls) >= MIN_WALLS and self.peak_ratio >= MIN_PEAK_RATIO
 
 
+def yaw_gap(a: float, b: float) -> float:
+    """The angle (degrees, 0 to 180) between the yaws ``a`` and ``b`` (degrees)."""
+    d = abs(float(a) - float(b)) % 360.0
+    return min(d, 360.0 - d)
+
+
 def wall_histogram(normals: np.ndarray, leveling: np.ndarray, axis: int = 1) -> np.ndarray:
     """The smoothed histogram (``BINS``) of the wall normals' folded directions once
     ``leveling`` (3, 3) turns the cloud's up onto coordinate ``axis``. A yaw by ``t`` about
