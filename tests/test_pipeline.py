@@ -163,6 +163,7 @@ def test_two_sided_register_reports_the_forward_sense(real_pairs, monkeypatch) -
     transform, its estimator result and its correspondences (source, target) agree."""
     import lahnet_rs.pipeline as pl
 
+    monkeypatch.setattr(pl, "CONFIDENT_FORWARD", 2.0)  # search backwards whatever the forward
     p = real_pairs[0]
     one = lr.register(p.source, p.target, shortcut=False, two_sided=False)
     assert not one.reversed and "two_sided" not in one.timings

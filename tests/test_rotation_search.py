@@ -209,8 +209,8 @@ def test_register_answers_with_the_searchs_own_sc2_estimate(real_pair):
     assert reg.num_inliers > 100 and np.mean(near == reg.ransac.inliers) > 0.99
     again = lr.register(src, p.target, ransac={"distance": 0.1}, two_sided=False)
     assert "matching" in again.timings and rre(again.transform, reg.transform) < 2
-    both = lr.register(src, p.target)  # the default: this turned pair needs the search
-    assert "two_sided" in both.timings and rre(both.transform, truth) < 5
+    both = lr.register(src, p.target)  # two-sided: this confident forward estimate is kept
+    assert not both.backward_searched and rre(both.transform, truth) < 5
 
 
 def test_reorient_turns_the_source_into_the_targets_orientation(real_pair, monkeypatch):
