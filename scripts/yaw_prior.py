@@ -31,12 +31,12 @@ def main() -> None:
         hists[f] = wall_histogram(u.normals, ups[f])
     print(
         "| pairs | benchmark | pairs | prior usable | a candidate within 5° / 10° / 20° "
-        "| median error (prior / grid) |\n|---|---|---|---|---|---|"
+        "| median error (prior / grid) | least peak ratio |\n|---|---|---|---|---|---|---|"
     )
     for bench in ("3DMatch", "3DLoMatch"):
         recs = lr.read_gt_log(gt / bench / root.name / "gt.log")
         for split, lo in (("dev-train", 0), ("dev-val", 30)):
-            err, grid, usable = [], [], 0
+            err, grid, usable, ratio = [], [], 0, []
             for r in recs:
                 if not (lo <= r.i < lo + 30 and lo <= r.j < lo + 30):
                     continue
@@ -45,13 +45,14 @@ def main() -> None:
                 yaw = np.degrees(np.arctan2(rot[2, 0], rot[0, 0]))
                 pr = prior(hists[r.j], hists[r.i])
                 usable += pr.usable
+                ratio.append(pr.peak_ratio)
                 err.append(min((yaw_gap(y, yaw) for y in pr.yaws), default=180.0))
                 grid.append(min(yaw_gap(30.0 * k, yaw) for k in range(12)))
             e = np.array(err)
             within = " / ".join(f"{100 * np.mean(e <= x):.1f}" for x in (5, 10, 20))
             print(
                 f"| {split} | {bench} | {len(e)} | {usable} | {within} "
-                f"| {np.median(e):.1f} / {np.median(grid):.1f} |"
+                f"| {np.median(e):.1f} / {np.median(grid):.1f} | {min(ratio):.2f} |"
             )
 
 

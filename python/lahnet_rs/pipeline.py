@@ -346,7 +346,7 @@ def register(
     pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
     "A sampled first pass"). ``yaw_candidates="walls"`` searches the four yaws that align the
     two clouds' levelled walls (:mod:`lahnet_rs.yaw`) instead of the grid when both show
-    walls: a searched pair costs about 40 % less, but fewer dev-val pairs registered;
+    walls: a searched pair cost 37 to 45 % less on dev-val, but fewer pairs registered;
     ``"snapped"`` puts those yaws into the grid (docs/evaluation.md, "Yaw prior"). The
     backward direction of ``two_sided`` reuses the forward search's descriptions of the
     unturned clouds and their up estimates.
@@ -441,7 +441,12 @@ class _OneWay:
         src: npt.NDArray[np.float32],
         tgt: npt.NDArray[np.float32],
         known: tuple[Described | None, Described | None] | None = None,
-    ) -> tuple[Registration, npt.NDArray[np.float32], npt.NDArray[np.float32], Any]:
+    ) -> tuple[
+        Registration,
+        npt.NDArray[np.float32],
+        npt.NDArray[np.float32],
+        tuple[Described | None, Described | None] | None,
+    ]:
         """``known``: ``search(known=)``; the fourth value is the search's
         ``SearchResult.described``."""
         t0 = time.perf_counter()

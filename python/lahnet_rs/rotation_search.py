@@ -558,13 +558,7 @@ def search(
             ls, lt = (leveling(u.direction, axis) for u in ups)
     pr = None if yaw_candidates == "grid" else wall_prior(both, ls, lt, axis)
     yaws, prior_yaws = _candidates(len(rots), yaw_candidates, pr)
-    turns = np.stack(
-        [
-            rots[k] if k is not None else yaws_about([y], axis)[0]
-            for y, k in _on_grid(yaws, len(rots))
-        ]
-    )
-    rots = np.einsum("ji,kjl,lm->kim", lt, turns, ls)  # L_t^T Y_k L_s
+    rots = np.einsum("ji,kjl,lm->kim", lt, _yaw_turns(yaws, rots, axis), ls)  # L_t^T Y_k L_s
     copies = [(src @ r.T).astype(np.float32) for r in rots]
     pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
     m = min(COARSE_POINTS, num_points)
@@ -642,11 +636,13 @@ def _candidates(
     return grid, None
 
 
-def _on_grid(yaws: list[float], steps: int) -> list[tuple[float, int | None]]:
-    """Each yaw with its index on the ``steps`` grid (None when it is not a grid yaw), so
-    that a grid candidate is turned by exactly :func:`yaw_rotations`' matrix."""
-    grid = grid_yaws(steps)
-    return [(y, grid.index(y) if y in grid else None) for y in yaws]
+def _yaw_turns(yaws: list[float], grid_rots: np.ndarray, axis: int) -> np.ndarray:
+    """(len(yaws), 3, 3) turns by ``yaws`` (degrees): a grid yaw takes its matrix of
+    ``grid_rots`` (:func:`yaw_rotations`), exactly, any other :func:`yaws_about`'s."""
+    grid = grid_yaws(len(grid_rots))
+    return np.stack(
+        [grid_rots[grid.index(y)] if y in grid else yaws_about([y], axis)[0] for y in yaws]
+    )
 
 
 def wall_prior(ups: tuple[Up, Up], ls: np.ndarray, lt: np.ndarray, axis: int) -> YawPrior:

@@ -6,8 +6,9 @@ normal's sign is unknown, so directions are folded to [0°, 180°) and every pea
 stands for two yaws, ``d`` and ``d + 180°``. Rooms are mostly rectangular: the two highest
 peaks (one 90° from the other in such a room) give four candidates, against the twelve of a
 30° grid, and each is a degree or two from a wall-aligned yaw instead of up to 15°
-(on the redkitchen dev-train pairs one of the four was within 6.8° of the true yaw on
-every 3DMatch and 3DLoMatch pair; docs/evaluation.md, "Yaw prior")."""
+(on the redkitchen dev-train pairs one of the four was within 10° of the true yaw on
+every 3DMatch and 3DLoMatch pair: ``scripts/yaw_prior.py``; docs/evaluation.md, "Yaw
+prior")."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import numpy as np
 
 #: A normal is a wall's when it is within this many degrees of horizontal.
 WALL_DEG = 20.0
-#: Histogram bins per degree of the folded [0°, 180°) range, and the Gaussian smoothing
+#: Histogram bins over the folded [0°, 180°) range (1° each), and the Gaussian smoothing
 #: (standard deviation, degrees) that lets nearly parallel walls share a peak.
 BINS = 180
 SMOOTH_DEG = 3.0
@@ -27,7 +28,7 @@ PEAK_SEPARATION_DEG = 20.0
 #: The prior is used only when each cloud has this many wall normals and the highest
 #: peak reaches this multiple of the correlation's mean: a flat correlation (no walls, or
 #: walls in every direction) says nothing, and the grid is searched instead. The least
-#: peak ratio on the dev-train pairs was 2.5.
+#: peak ratio on the dev-train pairs was 2.5 (``scripts/yaw_prior.py``).
 MIN_WALLS = 100
 MIN_PEAK_RATIO = 2.0
 
