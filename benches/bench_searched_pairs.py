@@ -5,11 +5,12 @@
 
 The first ``--pairs`` pairs (j - i > 1) of the dev scene's split that the shortcut does not
 keep (each is registered one-sided with the grid first; a kept pair is skipped). For each:
-wall time of ``lr.register`` one-sided with the grid and with the wall prior's yaws
-(``yaw_candidates="walls"``), then two-sided with the backward direction always searched
+wall time of ``lr.register`` one-sided with the grid, with the wall prior's yaws
+(``yaw_candidates="walls"``) and with the grid staged (``"staged"``: the grid yaws nearest
+the prior's first), then two-sided with the backward direction always searched
 (as before ``CONFIDENT_FORWARD``), without and with the backward search's reuse of the
 forward one's descriptions, then two-sided as the default is (the grid; the backward only
-below ``CONFIDENT_FORWARD``) and with the walls; success against the ground truth (the
+below ``CONFIDENT_FORWARD``), with the walls and staged; success against the ground truth (the
 benchmark's RMSE <= 0.2 m). Bundled weights, model loaded once, one run per cell, all in
 one process. Needs ../shared (the dev scene).
 """
@@ -24,10 +25,12 @@ import numpy as np
 VARIANTS = {
     "grid one-sided": {"two_sided": False},
     "walls one-sided": {"two_sided": False, "yaw_candidates": "walls"},
+    "staged one-sided": {"two_sided": False, "yaw_candidates": "staged"},
     "always back, no reuse": {},
     "always back": {},
     "grid two-sided": {},
     "walls two-sided": {"yaw_candidates": "walls"},
+    "staged two-sided": {"yaw_candidates": "staged"},
 }
 
 

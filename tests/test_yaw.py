@@ -11,7 +11,7 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import grid_yaws, search, yaws_about
+from lahnet_rs.rotation_search import _prior_first, confident, grid_yaws, search, yaws_about
 from lahnet_rs.up import estimate_up, leveling
 from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram, yaw_gap
 
@@ -132,5 +132,50 @@ def test_the_cli_searches_the_walls_yaws_when_asked(turned_pair, tmp_path, capsy
     assert main([*args, "--yaw-candidates", "walls", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["search_prior"] is True and len(out["search_scores"]) == 4
+    assert main([*args, "--yaw-candidates", "staged", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["search_early"] is True and len(out["search_scores"]) == 12
     with pytest.raises(SystemExit):
         main([*args, "--yaw-candidates", "prior"])
+
+
+def test_the_staged_search_stops_at_the_priors_yaws_after_a_confident_estimate(turned_pair):
+    """The turned pair's walls put a grid yaw near its truth among the first four: their
+    estimate is confident, so the other eight copies are never described."""
+    src, tgt, truth = turned_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    r = search(model, src, tgt, voxel_size=0.05, yaw_candidates="staged")
+    assert r.early and r.prior is not None and r.prior.usable and r.yaws == grid_yaws(12)
+    first = _prior_first(12, r.prior)
+    assert first is not None and len(first) == 4 and r.index in first
+    assert [k for k in range(12) if r.coarse_scores[k]] == sorted(first)
+    assert confident(r.scored)
+    reg = lr.register(src, tgt, yaw_candidates="staged", two_sided=False)
+    assert reg.search_early and reg.to_json()["search_early"] and reg.search_prior
+    assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
+    assert not lr.register(src, tgt, two_sided=False).search_early  # the grid's default
+
+
+def test_without_a_confident_estimate_the_staged_search_is_the_grid_search(
+    turned_pair, monkeypatch
+):
+    """Nothing is confident above a share of 1: the staged search goes on to the whole grid
+    and ends exactly where the grid search does (each candidate's scores draw from its own
+    seed, its features do not depend on the batch), as it does without a usable prior."""
+    import lahnet_rs.rotation_search as rs
+    import lahnet_rs.yaw as yw
+
+    src, tgt, _ = turned_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    grid = search(model, src, tgt, voxel_size=0.05, free_space=True)
+    monkeypatch.setattr(rs, "CONFIDENT_SHARE", 1.01)
+    staged = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
+    monkeypatch.undo()
+    monkeypatch.setattr(yw, "MIN_WALLS", 10**9)  # no cloud shows that many walls
+    blind = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
+    assert blind.prior is not None and not blind.prior.usable
+    for r in (staged, blind):
+        assert not r.early and r.index == grid.index and r.scores == grid.scores
+        assert r.coarse_scores == grid.coarse_scores and r.violations == grid.violations
+        assert np.array_equal(r.src_features, grid.src_features)
+        assert np.array_equal(r.scored.transform, grid.scored.transform)

@@ -372,7 +372,9 @@ def _search_args(
         default="grid",
         help="the search's yaws: the --rotation-search grid (grid); four from the two "
         "clouds' levelled wall normals where they show walls (walls: faster, but it "
-        "registered fewer dev-val pairs); the grid with those snapped in (snapped)",
+        "registered fewer dev-val pairs); the grid with those snapped in (snapped); the grid "
+        "yaws nearest those first, the rest only when no confident estimate came of them "
+        "(staged)",
     )
     p.add_argument(
         "--reorient",

@@ -22,6 +22,7 @@ from .io import read_points
 from .ransac import RansacResult, Sc2Result, ransac
 from .ransac import estimator as get_estimator
 from .rotation_search import (
+    CONFIDENT_SHARE,
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
@@ -79,8 +80,9 @@ MIN_INLIERS, MIN_INLIER_RATIO = VERDICT_THRESHOLDS["all"]
 MIN_ICP_FITNESS = 0.05  # share of source points with a target point after ICP
 #: Two-sided ``register`` does not search the backward direction when at least this share
 #: of the forward estimate's correspondences are its inliers: no wrong forward estimate
-#: came near it (docs/evaluation.md, "Two-sided registration").
-CONFIDENT_FORWARD = 0.2
+#: came near it (docs/evaluation.md, "Two-sided registration"). The staged search's
+#: confidence is the same share (``rotation_search.CONFIDENT_SHARE``).
+CONFIDENT_FORWARD = CONFIDENT_SHARE
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,12 @@ class Registration:
     reversed: bool = False
     # free_space: the kept estimate's free-space violations (None when not checked)
     search_violations: int | None = None
-    # the wall prior's yaws were among the candidates (yaw_candidates walls or snapped)
+    # the wall prior's yaws were among the candidates (yaw_candidates walls, snapped or
+    # staged)
     search_prior: bool = False
+    # the staged search kept a confident estimate of the prior's candidates: the rest of the
+    # grid was not described
+    search_early: bool = False
     # two-sided: the backward direction was searched (not when the forward one was confident)
     backward_searched: bool = False
 
@@ -168,6 +174,7 @@ class Registration:
             "reversed": self.reversed,
             "search_violations": self.search_violations,
             "search_prior": self.search_prior,
+            "search_early": self.search_early,
             "backward_searched": self.backward_searched,
             "timings_s": self.timings,
         }
@@ -478,6 +485,7 @@ class _OneWay:
             "search_shortcut": r.shortcut,
             "search_violations": r.violations,
             "search_prior": r.prior is not None and r.prior.usable,
+            "search_early": r.early,
         }
         t_feat = time.perf_counter() - t0
         reused = _search_estimate(r, self.estimator, self.mutual, self.num_points, self.ransac)

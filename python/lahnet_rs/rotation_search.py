@@ -104,8 +104,15 @@ def sampled_pass(sample: int) -> dict[str, int]:
 
 
 #: The search's yaw candidates (``yaw_candidates``): the grid, the wall prior's four yaws
-#: (:mod:`lahnet_rs.yaw`), or the grid with the prior's yaws snapped in.
-YAW_CANDIDATES = ("grid", "walls", "snapped")
+#: (:mod:`lahnet_rs.yaw`), the grid with the prior's yaws snapped in, or the grid searched
+#: in two stages, the grid yaws nearest the prior's first (see ``CONFIDENT_SHARE``).
+YAW_CANDIDATES = ("grid", "walls", "snapped", "staged")
+#: A confident estimate: at least this share of its matches are its inliers. Then the staged
+#: search does not describe the rest of the grid, and two-sided ``register`` does not search
+#: the backward direction (``pipeline.CONFIDENT_FORWARD``). Wrong forward estimates of the
+#: grid search reached 0.12 at most on dev-val and 0.066 on the unseen-scene proxy
+#: (scripts/confident_forward.py; docs/evaluation.md, "Two-sided registration").
+CONFIDENT_SHARE = 0.2
 
 
 #: With ``free_space``: the candidates in the running have at least this share of the best
@@ -203,6 +210,7 @@ class SearchResult:
     yaws: list[float] | None = None
     prior: YawPrior | None = None
     described: tuple[Described | None, Described | None] | None = None
+    early: bool = False
 
 
 def _features(
@@ -410,8 +418,8 @@ class _Again:
     src: np.ndarray
     tgt: np.ndarray
     voxel_size: float
-    tp: np.ndarray
-    tf: np.ndarray
+    tp: np.ndarray | None  # None until the first copies are described
+    tf: np.ndarray | None
     ti: np.ndarray
     num_points: int
     distance: float
@@ -559,45 +567,175 @@ def search(
     pr = None if yaw_candidates == "grid" else wall_prior(both, ls, lt, axis)
     yaws, prior_yaws = _candidates(len(rots), yaw_candidates, pr)
     rots = np.einsum("ji,kjl,lm->kim", lt, _yaw_turns(yaws, rots, axis), ls)  # L_t^T Y_k L_s
-    copies = [(src @ r.T).astype(np.float32) for r in rots]
-    pts, feats, tp, tfs = _features(model, copies, tgt, voxel_size, described=described)
-    m = min(COARSE_POINTS, num_points)
-    coarse = [
-        _score(pts[k], feats[k], tp, tfs[k], ti[:m], m, d, [seed, 8, k]).count
-        for k in range(len(rots))
-    ]
-    full = _to_score(coarse, prior_yaws)
     alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
-    scored = {
-        k: _score(pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts)
-        for k in full
-    }
-    scores = [scored[k].count if k in scored else 0 for k in range(len(rots))]
-    best = int(np.argmax(scores))  # ties: the lowest index
-    starts = [best]
-    rival = _rival(scores, best, prior_yaws)
-    if len(full) == len(rots) and rival is not None:  # undecided: re-orient the rival too
-        starts.append(rival)
-    tracks = [_Track(k, rots[k], scored[k], pts[k], feats[k], tfs[k]) for k in starts]
-    again = _Again(model, src, tgt, voxel_size, tp, tfs[0], ti, num_points, d, seed, scorer, alts)
-    kept = again.reorient(tracks, rounds)
-    made = (desc_s, (tp, tfs[0]) if not partnered else None)
-    found = {
-        "coarse": coarse,
-        "ups": ups,
-        "yaws": yaws,
-        "prior": pr,
-        "described": tuple(_described(m, u) for m, u in zip(made, both, strict=True)),
-    }
-    if not free_space:
-        return _result(kept, tracks, tp, scores, **found)
-    for k in _in_the_running(coarse, full) if free_space_rivals else []:
-        scored[k] = _score(
-            pts[k], feats[k], tp, tfs[k], ti, num_points, d, [seed, 9, k], scorer, alts
+    again = _Again(model, src, tgt, voxel_size, None, None, ti, num_points, d, seed, scorer, alts)
+    cands = _Candidates(again, rots, described)
+    how = {"rounds": rounds, "free_space": free_space, "rivals": free_space_rivals}
+    base = {"ups": ups, "yaws": yaws, "prior": pr}
+    first = _prior_first(len(rots), pr) if yaw_candidates == "staged" else None
+    if first is not None:
+        stage = cands.stage(first, [yaws[k] for k in first], **how)
+        if confident(stage.kept.scored):
+            return cands.result(stage, desc_s, both, partnered, base, early=True)
+    stage = cands.stage(list(range(len(rots))), prior_yaws, **how)
+    return cands.result(stage, desc_s, both, partnered, base)
+
+
+def confident(s: Scored) -> bool:
+    """At least ``CONFIDENT_SHARE`` of the estimate's matches (and ``CONFIDENT_INLIERS``)
+    are its inliers."""
+    return s.count >= CONFIDENT_INLIERS and s.count >= CONFIDENT_SHARE * len(s.correspondences)
+
+
+def _prior_first(steps: int, pr: YawPrior | None) -> list[int] | None:
+    """The staged search's first candidates: the grid yaws nearest the wall prior's (the
+    higher peak first; None when the prior is not usable)."""
+    if pr is None or not pr.usable:
+        return None
+    out: list[int] = []
+    for y in pr.yaws:
+        k = _nearest_step(y, steps)
+        if k not in out:
+            out.append(k)
+    return out
+
+
+def _nearest_step(yaw: float, steps: int) -> int:
+    """The index of the grid yaw of ``steps`` nearest ``yaw`` (degrees)."""
+    return int(np.round(yaw / (360.0 / steps))) % steps
+
+
+@dataclass
+class _Stage:
+    """One pass over some candidates: the kept track, the re-oriented ones, every
+    candidate's full and coarse score (0 where not scored or not described) and the
+    free-space violations of the kept estimate (with ``free_space``)."""
+
+    kept: _Track
+    tracks: list[_Track]
+    scores: list[int]
+    coarse: list[int]
+    violations: int | None = None
+
+
+class _Candidates:
+    """The yaw candidates ``rots`` of one search, each described, coarse-scored and scored
+    in full at most once (each score draws from its candidate's own seed, so a candidate's
+    score does not depend on the stage that made it, and a copy's features do not depend on
+    the batch it was described in)."""
+
+    def __init__(
+        self, again: _Again, rots: np.ndarray, described: tuple[np.ndarray, np.ndarray] | None
+    ) -> None:
+        self.again, self.rots, self.described = again, rots, described
+        self.copies: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.coarse: dict[int, int] = {}
+        self.full: dict[int, Scored] = {}
+        self.tp: np.ndarray | None = None
+
+    def describe(self, ks: list[int]) -> None:
+        """Describes the candidates of ``ks`` not yet described, in one batch."""
+        a = self.again
+        new = [k for k in ks if k not in self.copies]
+        if not new:
+            return
+        copies = [(a.src @ self.rots[k].T).astype(np.float32) for k in new]
+        pts, feats, tp, tfs = _features(a.model, copies, a.tgt, a.voxel_size, self.described)
+        for i, k in enumerate(new):
+            self.copies[k] = (pts[i], feats[i], tfs[i])
+        if self.tp is None:  # the target's description (an Interaction T.'s: unused)
+            self.tp, self.described = tp, (tp, tfs[0])
+            self.again = replace(a, tp=tp, tf=tfs[0])
+
+    def score(self, k: int, coarse: bool = False) -> Scored:
+        a, (pts, feats, tf) = self.again, self.copies[k]
+        if coarse:
+            m = min(COARSE_POINTS, a.num_points)
+            return _score(pts, feats, self.tp, tf, a.ti[:m], m, a.distance, [a.seed, 8, k])
+        if k not in self.full:
+            self.full[k] = _score(
+                pts,
+                feats,
+                self.tp,
+                tf,
+                a.ti,
+                a.num_points,
+                a.distance,
+                [a.seed, 9, k],
+                a.scorer,
+                a.alternatives,
+            )
+        return self.full[k]
+
+    def track(self, k: int) -> _Track:
+        pts, feats, tf = self.copies[k]
+        return _Track(k, self.rots[k], self.full[k], pts, feats, tf)
+
+    def stage(
+        self,
+        ks: list[int],
+        far: list[float] | None,
+        *,
+        rounds: int,
+        free_space: bool,
+        rivals: bool,
+    ) -> _Stage:
+        """The search over the candidates ``ks`` (``far``: their yaws when they are not the
+        whole grid, for :func:`_far`; None: grid neighbours): coarse scores, the full scores
+        of a clear winner or of all, re-orientation of the winner (and of a far rival when
+        undecided) and, with ``free_space``, the least violating of the pool."""
+        self.describe(ks)
+        for k in ks:
+            if k not in self.coarse:
+                self.coarse[k] = self.score(k, coarse=True).count
+        sub = [self.coarse[k] for k in ks]
+        full = [ks[i] for i in _to_score(sub, far)]
+        for k in full:
+            self.score(k)
+        inner = [self.full[k].count if k in full else 0 for k in ks]
+        best = int(np.argmax(inner))  # ties: the first
+        starts = [ks[best]]
+        rival = _rival(inner, best, far)
+        if len(full) == len(ks) and rival is not None:  # undecided: re-orient the rival too
+            starts.append(ks[rival])
+        tracks = [self.track(k) for k in starts]
+        a = self.again
+        kept = a.reorient(tracks, rounds)
+        n = len(self.rots)
+        scores = [self.full[k].count if k in full else 0 for k in range(n)]
+        coarse = [self.coarse.get(k, 0) if k in ks else 0 for k in range(n)]
+        if not free_space:
+            return _Stage(kept, tracks, scores, coarse)
+        running = [ks[i] for i in _in_the_running(sub, [ks.index(k) for k in full])]
+        scored = full + (running if rivals else [])
+        pool = tracks + [_Track(k, self.rots[k], self.score(k), *self.copies[k]) for k in scored]
+        kept, fewest = _least_free_space(pool, a.src, a.tgt, a.voxel_size, a.distance)
+        return _Stage(kept, tracks, scores, coarse, fewest)
+
+    def result(
+        self,
+        stage: _Stage,
+        desc_s: tuple[np.ndarray, np.ndarray] | None,
+        both: tuple[Up | None, Up | None],
+        partnered: bool,
+        base: dict[str, Any],
+        early: bool = False,
+    ) -> SearchResult:
+        """The stage's kept track as the search's result (``desc_s``: the unturned
+        source's description; ``both``: the two up estimates, for its ``described``)."""
+        assert self.tp is not None and self.described is not None
+        made = (desc_s, None if partnered else self.described)
+        return _result(
+            stage.kept,
+            stage.tracks,
+            self.tp,
+            stage.scores,
+            coarse=stage.coarse,
+            described=tuple(_described(m, u) for m, u in zip(made, both, strict=True)),
+            violations=stage.violations,
+            early=early,
+            **base,
         )
-    pool = tracks + [_Track(k, rots[k], s, pts[k], feats[k], tfs[k]) for k, s in scored.items()]
-    kept, fewest = _least_free_space(pool, src, tgt, voxel_size, d)
-    return _result(kept, tracks, tp, scores, **found, violations=fewest)
 
 
 def _up(cloud: np.ndarray, voxel_size: float, axis: int, known: Described | None) -> Up:
@@ -623,13 +761,13 @@ def _candidates(
     place of the grid yaw nearest it (within half a step; the higher peak first). Both
     fall back to the grid when the prior is not usable."""
     grid = grid_yaws(steps)
-    if kind == "grid" or pr is None or not pr.usable:
+    if kind in ("grid", "staged") or pr is None or not pr.usable:
         return grid, None
     if kind == "walls":
         return list(pr.yaws), list(pr.yaws)
-    step, taken = 360.0 / steps, set()
+    taken = set()
     for y in pr.yaws:
-        k = int(np.round(y / step)) % steps
+        k = _nearest_step(y, steps)
         if k not in taken:
             grid[k] = y % 360.0
             taken.add(k)
@@ -706,6 +844,7 @@ def _result(
     described: tuple[Described | None, Described | None] | None = None,
     shortcut: bool = False,
     violations: int | None = None,
+    early: bool = False,
 ) -> SearchResult:
     """The kept track as a :class:`SearchResult`, its points back in the source's frame:
     ``x = R^T x'`` for the rotated copy ``x' = R x``."""
@@ -726,4 +865,5 @@ def _result(
         scored=kept.scored,
         shortcut=shortcut,
         violations=violations,
+        early=early,
     )
