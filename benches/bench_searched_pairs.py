@@ -1,18 +1,18 @@
 """`lr.register` on real pairs that need the rotation search, by yaw candidates and sides.
 
     python3 benches/bench_searched_pairs.py [--split dev-val] [--benchmark 3DMatch]
-                                            [--pairs 16] [--threads 2]
+                                            [--pairs 16] [--threads 2] [--weights W]
 
 The first ``--pairs`` pairs (j - i > 1) of the dev scene's split that the shortcut does not
 keep (each is registered one-sided with the grid first; a kept pair is skipped). For each:
 wall time of ``lr.register`` one-sided with the grid, with the wall prior's yaws
 (``yaw_candidates="walls"``) and with the grid staged (``"staged"``: the grid yaws nearest
-the prior's first), then two-sided with the backward direction always searched
-(as before ``CONFIDENT_FORWARD``), without and with the backward search's reuse of the
-forward one's descriptions, then two-sided as the default is (the grid; the backward only
-below ``CONFIDENT_FORWARD``), with the walls and staged; success against the ground truth (the
-benchmark's RMSE <= 0.2 m). Bundled weights, model loaded once, one run per cell, all in
-one process. Needs ../shared (the dev scene).
+the prior's first), then two-sided with the backward direction always searched (as before
+``CONFIDENT_FORWARD``), without and with the backward search's reuse of the forward one's
+descriptions (both with the grid), then two-sided with the backward only below
+``CONFIDENT_FORWARD``: grid, walls and staged (the default); success against the ground
+truth (the benchmark's RMSE <= 0.2 m). Bundled weights unless ``--weights``, model loaded
+once, one run per cell, all in one process. Needs ../shared (the dev scene).
 """
 
 from __future__ import annotations
@@ -22,13 +22,14 @@ import time
 
 import numpy as np
 
+GRID = {"yaw_candidates": "grid"}
 VARIANTS = {
-    "grid one-sided": {"two_sided": False},
+    "grid one-sided": {"two_sided": False, **GRID},
     "walls one-sided": {"two_sided": False, "yaw_candidates": "walls"},
     "staged one-sided": {"two_sided": False, "yaw_candidates": "staged"},
-    "always back, no reuse": {},
-    "always back": {},
-    "grid two-sided": {},
+    "always back, no reuse": GRID,
+    "always back": GRID,
+    "grid two-sided": GRID,
     "walls two-sided": {"yaw_candidates": "walls"},
     "staged two-sided": {"yaw_candidates": "staged"},
 }
@@ -40,6 +41,7 @@ def main() -> None:
     ap.add_argument("--benchmark", default="3DMatch", choices=("3DMatch", "3DLoMatch"))
     ap.add_argument("--pairs", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--weights", default="default", help="a model path (default: bundled)")
     args = ap.parse_args()
     import torch
 
@@ -53,7 +55,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     lr.set_num_threads(args.threads)
     cfg = EvalConfig(split=args.split, benchmark=args.benchmark, method="fpfh", out="unused")
-    model = resolve_model("default")
+    model = resolve_model(args.weights)
     reuse, confident = rs._matching, pl.CONFIDENT_FORWARD
     times: dict[str, list[float]] = {k: [] for k in VARIANTS}
     ok: dict[str, int] = dict.fromkeys(VARIANTS, 0)

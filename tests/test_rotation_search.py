@@ -331,7 +331,10 @@ def test_the_backward_search_reuses_the_forward_ones_descriptions(real_pair, mon
     back = search(
         model, p.target, turned, voxel_size=0.05, sc2_sample=1000, known=fwd.described[::-1]
     )
-    assert calls[0] == 12  # the yaw copies first: the unturned pair was not described again
+    # the yaw copies first (the staged search's first stage): the unturned pair was not
+    # described again
+    first = rs._prior_first(12, back.prior)
+    assert calls[0] == (12 if first is None else len(first))
     assert back.scores == fresh.scores and back.coarse_scores == fresh.coarse_scores
     for a, b in [
         (back.src_points, fresh.src_points),

@@ -107,7 +107,7 @@ def test_the_search_on_the_walls_yaws_registers_the_turned_pair(turned_pair):
     assert reg.search_prior and reg.to_json()["search_prior"] and len(reg.search_scores) == 4
     assert reg.search_yaw in r.yaws
     assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
-    grid = lr.register(src, tgt, two_sided=False)
+    grid = lr.register(src, tgt, two_sided=False, yaw_candidates="grid")
     assert not grid.search_prior and len(grid.search_scores) == 12
     snapped = search(model, src, tgt, voxel_size=0.05, yaw_candidates="snapped")
     grid = grid_yaws(12)
@@ -150,10 +150,10 @@ def test_the_staged_search_stops_at_the_priors_yaws_after_a_confident_estimate(t
     assert first is not None and len(first) == 4 and r.index in first
     assert [k for k in range(12) if r.coarse_scores[k]] == sorted(first)
     assert confident(r.scored)
-    reg = lr.register(src, tgt, yaw_candidates="staged", two_sided=False)
+    reg = lr.register(src, tgt, two_sided=False)  # staged: the default
     assert reg.search_early and reg.to_json()["search_early"] and reg.search_prior
     assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
-    assert not lr.register(src, tgt, two_sided=False).search_early  # the grid's default
+    assert not lr.register(src, tgt, two_sided=False, yaw_candidates="grid").search_early
 
 
 def test_without_a_confident_estimate_the_staged_search_is_the_grid_search(
@@ -167,14 +167,24 @@ def test_without_a_confident_estimate_the_staged_search_is_the_grid_search(
 
     src, tgt, _ = turned_pair
     model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
-    grid = search(model, src, tgt, voxel_size=0.05, free_space=True)
+    grid = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="grid")
+    calls: list[int] = []
+    spy = rs._features
+    monkeypatch.setattr(rs, "_features", lambda *a, **k: calls.append(len(a[1])) or spy(*a, **k))
     monkeypatch.setattr(rs, "CONFIDENT_SHARE", 1.01)
     staged = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
+    # the shortcut's try; the first stage and its winner's re-orientation; the rest of the
+    # grid and the grid winner's re-orientation
+    assert calls == [1, 4, 1, 8, 1]
+    calls.clear()
+    monkeypatch.setattr(rs, "FIRST_STAGE_FLOOR", 1.01)  # no first-stage winner worth turning
+    hopeless = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
+    assert calls == [1, 4, 8, 1]
     monkeypatch.undo()
     monkeypatch.setattr(yw, "MIN_WALLS", 10**9)  # no cloud shows that many walls
     blind = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
     assert blind.prior is not None and not blind.prior.usable
-    for r in (staged, blind):
+    for r in (staged, hopeless, blind):
         assert not r.early and r.index == grid.index and r.scores == grid.scores
         assert r.coarse_scores == grid.coarse_scores and r.violations == grid.violations
         assert np.array_equal(r.src_features, grid.src_features)

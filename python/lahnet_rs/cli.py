@@ -20,6 +20,7 @@ from .rotation_search import (
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
+    DEFAULT_YAW_CANDIDATES,
     REGISTER_SC2_SAMPLE,
     SCORERS,
     YAW_CANDIDATES,
@@ -369,12 +370,12 @@ def _search_args(
     p.add_argument(
         "--yaw-candidates",
         choices=YAW_CANDIDATES,
-        default="grid",
+        default=DEFAULT_YAW_CANDIDATES,
         help="the search's yaws: the --rotation-search grid (grid); four from the two "
         "clouds' levelled wall normals where they show walls (walls: faster, but it "
         "registered fewer dev-val pairs); the grid with those snapped in (snapped); the grid "
         "yaws nearest those first, the rest only when no confident estimate came of them "
-        "(staged)",
+        "(staged, the default: the grid's pairs, faster)",
     )
     p.add_argument(
         "--reorient",

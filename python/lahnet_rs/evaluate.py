@@ -37,6 +37,7 @@ from .rotation_search import (
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
+    DEFAULT_YAW_CANDIDATES,
     check_options,
     search,
 )
@@ -85,7 +86,8 @@ class EvalConfig:
     level: bool = True  # yaws about each cloud's estimated up direction (up.py)
     search_scorer: str = DEFAULT_SCORER  # what the search's full scores count
     shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
-    yaw_candidates: str = "grid"  # grid | walls | snapped: the search's yaws (yaw.py)
+    # grid | walls | snapped | staged: the search's yaws (rotation_search.py, yaw.py)
+    yaw_candidates: str = DEFAULT_YAW_CANDIDATES
     # the search keeps the candidate that leaves the most free space empty (freespace.py):
     # 3DMatch fragments and KITTI scans are in their sensors' frames
     free_space: bool = True

@@ -26,6 +26,7 @@ from .rotation_search import (
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
+    DEFAULT_YAW_CANDIDATES,
     FREE_SPACE_SHARE,
     REGISTER_SC2_SAMPLE,
     Described,
@@ -315,7 +316,7 @@ def register(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = REGISTER_SC2_SAMPLE,
-    yaw_candidates: str = "grid",
+    yaw_candidates: str = DEFAULT_YAW_CANDIDATES,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -351,10 +352,13 @@ def register(
     ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches and keeps that
     estimate, refitted on all of them, when a fifth of the sample are its inliers (an easy
     pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
-    "A sampled first pass"). ``yaw_candidates="walls"`` searches the four yaws that align the
-    two clouds' levelled walls (:mod:`lahnet_rs.yaw`) instead of the grid when both show
-    walls: a searched pair cost 37 to 45 % less on dev-val, but fewer pairs registered;
-    ``"snapped"`` puts those yaws into the grid (docs/evaluation.md, "Yaw prior"). The
+    "A sampled first pass"). ``yaw_candidates``: ``"staged"`` (the default) describes first
+    the four grid yaws nearest those that align the two clouds' levelled walls
+    (:mod:`lahnet_rs.yaw`) and the rest of the grid only when their estimate is not
+    confident (``CONFIDENT_SHARE`` of its matches inliers; ``Registration.search_early``);
+    ``"grid"`` always the whole grid; ``"walls"`` the four wall yaws instead of the grid
+    (faster, but fewer pairs registered); ``"snapped"`` the grid with those yaws in it
+    (docs/evaluation.md, "Yaw prior" and "Staged yaw candidates"). The
     backward direction of ``two_sided`` reuses the forward search's descriptions of the
     unturned clouds and their up estimates.
     """
@@ -441,7 +445,7 @@ class _OneWay:
     free_space: bool = False
     free_space_rivals: bool = False
     sc2_sample: int = 0
-    yaw_candidates: str = "grid"
+    yaw_candidates: str = DEFAULT_YAW_CANDIDATES
 
     def __call__(
         self,

@@ -107,12 +107,23 @@ def sampled_pass(sample: int) -> dict[str, int]:
 #: (:mod:`lahnet_rs.yaw`), the grid with the prior's yaws snapped in, or the grid searched
 #: in two stages, the grid yaws nearest the prior's first (see ``CONFIDENT_SHARE``).
 YAW_CANDIDATES = ("grid", "walls", "snapped", "staged")
+#: ``register``'s, ``search``'s and ``lahnet evaluate``'s: on the dev-val pairs and the
+#: unseen-scene proxy it registered the same pairs as the grid at every size, and a
+#: searched pair whose first stage is confident costs about half (docs/evaluation.md,
+#: "Staged yaw candidates").
+DEFAULT_YAW_CANDIDATES = "staged"
 #: A confident estimate: at least this share of its matches are its inliers. Then the staged
 #: search does not describe the rest of the grid, and two-sided ``register`` does not search
 #: the backward direction (``pipeline.CONFIDENT_FORWARD``). Wrong forward estimates of the
 #: grid search reached 0.12 at most on dev-val and 0.066 on the unseen-scene proxy
 #: (scripts/confident_forward.py; docs/evaluation.md, "Two-sided registration").
 CONFIDENT_SHARE = 0.2
+#: The staged search's first-stage winner is re-oriented only when at least this share of
+#: its matches are inliers; below it, the rest of the grid is searched at once. The
+#: re-orientation raised a first-stage winner's share by 1.8x at most (16 dev-val and 24
+#: proxy 3DMatch pairs that needed the search), so half of ``CONFIDENT_SHARE`` would not
+#: have become confident.
+FIRST_STAGE_FLOOR = 0.1
 
 
 #: With ``free_space``: the candidates in the running have at least this share of the best
@@ -132,7 +143,7 @@ def check_options(
     shortcut: Any = True,
     free_space: Any = False,
     free_space_rivals: Any = False,
-    yaw_candidates: Any = "grid",
+    yaw_candidates: Any = DEFAULT_YAW_CANDIDATES,
 ) -> None:
     """Refuses a flag that is not a bool, an unknown scorer (``scorer_name``: the caller's
     name for it, for the message) or ``yaw_candidates`` and ``free_space_rivals`` without
@@ -479,7 +490,7 @@ def search(
     free_space: bool = False,
     free_space_rivals: bool = False,
     sc2_sample: int = 0,
-    yaw_candidates: str = "grid",
+    yaw_candidates: str = DEFAULT_YAW_CANDIDATES,
     known: tuple[Described | None, Described | None] | None = None,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
@@ -523,7 +534,13 @@ def search(
     ``yaw_candidates``: ``"grid"``, the ``steps`` grid; ``"walls"``, the wall prior's four
     yaws (:mod:`lahnet_rs.yaw`, from the clouds' levelled wall normals) when it is usable;
     ``"snapped"``, the grid with the prior's yaws in place of the grid yaws nearest them
-    (:func:`_candidates`); ``SearchResult.yaws`` says which were searched.
+    (:func:`_candidates`); ``"staged"`` (the default), the grid in two stages: first the
+    grid yaws nearest the prior's, of which only the coarse winner is scored in full and
+    re-oriented (not when fewer than ``FIRST_STAGE_FLOOR`` of its matches are inliers);
+    when that estimate is :func:`confident` it is kept (``SearchResult.early``)
+    and the rest of the grid is never described, otherwise the grid search runs, reusing
+    every description and score, to the same result as ``"grid"``. ``SearchResult.yaws``
+    says which were searched.
 
     ``known``: the unturned source's and target's :class:`Described` from an earlier search
     of the same clouds (``SearchResult.described``, in that search's roles), used where
@@ -574,7 +591,7 @@ def search(
     base = {"ups": ups, "yaws": yaws, "prior": pr}
     first = _prior_first(len(rots), pr) if yaw_candidates == "staged" else None
     if first is not None:
-        stage = cands.stage(first, [yaws[k] for k in first], **how)
+        stage = cands.stage(first, None, **how, single=True)
         if confident(stage.kept.scored):
             return cands.result(stage, desc_s, both, partnered, base, early=True)
     stage = cands.stage(list(range(len(rots))), prior_yaws, **how)
@@ -679,19 +696,25 @@ class _Candidates:
         rounds: int,
         free_space: bool,
         rivals: bool,
+        single: bool = False,
     ) -> _Stage:
-        """The search over the candidates ``ks`` (``far``: their yaws when they are not the
-        whole grid, for :func:`_far`; None: grid neighbours): coarse scores, the full scores
-        of a clear winner or of all, re-orientation of the winner (and of a far rival when
-        undecided) and, with ``free_space``, the least violating of the pool."""
+        """The search over the candidates ``ks`` (``far``: grid neighbours when None):
+        coarse scores, the full scores of a clear winner or of all, re-orientation of the
+        winner (and of a far rival when undecided) and, with ``free_space``, the least
+        violating of the pool. ``single``: only the coarse winner is scored in full and
+        re-oriented, and only when ``FIRST_STAGE_FLOOR`` of its matches are inliers (the
+        staged search's first stage, which only asks whether it is confident)."""
         self.describe(ks)
         for k in ks:
             if k not in self.coarse:
                 self.coarse[k] = self.score(k, coarse=True).count
         sub = [self.coarse[k] for k in ks]
-        full = [ks[i] for i in _to_score(sub, far)]
+        full = [ks[int(np.argmax(sub))]] if single else [ks[i] for i in _to_score(sub, far)]
         for k in full:
             self.score(k)
+        f = self.full[full[0]]
+        if single and f.count < FIRST_STAGE_FLOOR * len(f.correspondences):
+            rounds = 0  # hopeless: not worth a re-orientation
         inner = [self.full[k].count if k in full else 0 for k in ks]
         best = int(np.argmax(inner))  # ties: the first
         starts = [ks[best]]
@@ -707,7 +730,7 @@ class _Candidates:
         if not free_space:
             return _Stage(kept, tracks, scores, coarse)
         running = [ks[i] for i in _in_the_running(sub, [ks.index(k) for k in full])]
-        scored = full + (running if rivals else [])
+        scored = full + (running if rivals and not single else [])
         pool = tracks + [_Track(k, self.rots[k], self.score(k), *self.copies[k]) for k in scored]
         kept, fewest = _least_free_space(pool, a.src, a.tgt, a.voxel_size, a.distance)
         return _Stage(kept, tracks, scores, coarse, fewest)
