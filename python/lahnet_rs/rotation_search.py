@@ -585,8 +585,9 @@ def search(
     yaws, prior_yaws = _candidates(len(rots), yaw_candidates, pr)
     rots = np.einsum("ji,kjl,lm->kim", lt, _yaw_turns(yaws, rots, axis), ls)  # L_t^T Y_k L_s
     alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
-    again = _Again(model, src, tgt, voxel_size, None, None, ti, num_points, d, seed, scorer, alts)
-    cands = _Candidates(again, rots, described)
+    tp, tf = (None, None) if described is None else described
+    again = _Again(model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer, alts)
+    cands = _Candidates(again, rots)
     how = {"rounds": rounds, "free_space": free_space, "rivals": free_space_rivals}
     base = {"ups": ups, "yaws": yaws, "prior": pr}
     first = _prior_first(len(rots), pr) if yaw_candidates == "staged" else None
@@ -609,17 +610,16 @@ def _prior_first(steps: int, pr: YawPrior | None) -> list[int] | None:
     higher peak first; None when the prior is not usable)."""
     if pr is None or not pr.usable:
         return None
-    out: list[int] = []
+    return list(_prior_steps(steps, pr))
+
+
+def _prior_steps(steps: int, pr: YawPrior) -> dict[int, float]:
+    """Each grid index (of ``steps``) nearest one of the prior's yaws, with the first such
+    yaw (the higher peak first), in that order."""
+    out: dict[int, float] = {}
     for y in pr.yaws:
-        k = _nearest_step(y, steps)
-        if k not in out:
-            out.append(k)
+        out.setdefault(int(np.round(y / (360.0 / steps))) % steps, y)
     return out
-
-
-def _nearest_step(yaw: float, steps: int) -> int:
-    """The index of the grid yaw of ``steps`` nearest ``yaw`` (degrees)."""
-    return int(np.round(yaw / (360.0 / steps))) % steps
 
 
 @dataclass
@@ -641,14 +641,12 @@ class _Candidates:
     score does not depend on the stage that made it, and a copy's features do not depend on
     the batch it was described in)."""
 
-    def __init__(
-        self, again: _Again, rots: np.ndarray, described: tuple[np.ndarray, np.ndarray] | None
-    ) -> None:
-        self.again, self.rots, self.described = again, rots, described
+    def __init__(self, again: _Again, rots: np.ndarray) -> None:
+        """``again``: the settings, with the target's description where already made."""
+        self.again, self.rots = again, rots
         self.copies: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.coarse: dict[int, int] = {}
         self.full: dict[int, Scored] = {}
-        self.tp: np.ndarray | None = None
 
     def describe(self, ks: list[int]) -> None:
         """Describes the candidates of ``ks`` not yet described, in one batch."""
@@ -657,23 +655,23 @@ class _Candidates:
         if not new:
             return
         copies = [(a.src @ self.rots[k].T).astype(np.float32) for k in new]
-        pts, feats, tp, tfs = _features(a.model, copies, a.tgt, a.voxel_size, self.described)
+        told = None if a.tp is None else (a.tp, a.tf)
+        pts, feats, tp, tfs = _features(a.model, copies, a.tgt, a.voxel_size, told)
         for i, k in enumerate(new):
             self.copies[k] = (pts[i], feats[i], tfs[i])
-        if self.tp is None:  # the target's description (an Interaction T.'s: unused)
-            self.tp, self.described = tp, (tp, tfs[0])
+        if a.tp is None:  # the target's description (an Interaction T.'s: unused)
             self.again = replace(a, tp=tp, tf=tfs[0])
 
     def score(self, k: int, coarse: bool = False) -> Scored:
         a, (pts, feats, tf) = self.again, self.copies[k]
         if coarse:
             m = min(COARSE_POINTS, a.num_points)
-            return _score(pts, feats, self.tp, tf, a.ti[:m], m, a.distance, [a.seed, 8, k])
+            return _score(pts, feats, a.tp, tf, a.ti[:m], m, a.distance, [a.seed, 8, k])
         if k not in self.full:
             self.full[k] = _score(
                 pts,
                 feats,
-                self.tp,
+                a.tp,
                 tf,
                 a.ti,
                 a.num_points,
@@ -726,7 +724,7 @@ class _Candidates:
         kept = a.reorient(tracks, rounds)
         n = len(self.rots)
         scores = [self.full[k].count if k in full else 0 for k in range(n)]
-        coarse = [self.coarse.get(k, 0) if k in ks else 0 for k in range(n)]
+        coarse = [self.coarse[k] if k in ks else 0 for k in range(n)]
         if not free_space:
             return _Stage(kept, tracks, scores, coarse)
         running = [ks[i] for i in _in_the_running(sub, [ks.index(k) for k in full])]
@@ -746,12 +744,13 @@ class _Candidates:
     ) -> SearchResult:
         """The stage's kept track as the search's result (``desc_s``: the unturned
         source's description; ``both``: the two up estimates, for its ``described``)."""
-        assert self.tp is not None and self.described is not None
-        made = (desc_s, None if partnered else self.described)
+        a = self.again
+        assert a.tp is not None and a.tf is not None
+        made = (desc_s, None if partnered else (a.tp, a.tf))
         return _result(
             stage.kept,
             stage.tracks,
-            self.tp,
+            a.tp,
             stage.scores,
             coarse=stage.coarse,
             described=tuple(_described(m, u) for m, u in zip(made, both, strict=True)),
@@ -788,12 +787,8 @@ def _candidates(
         return grid, None
     if kind == "walls":
         return list(pr.yaws), list(pr.yaws)
-    taken = set()
-    for y in pr.yaws:
-        k = _nearest_step(y, steps)
-        if k not in taken:
-            grid[k] = y % 360.0
-            taken.add(k)
+    for k, y in _prior_steps(steps, pr).items():
+        grid[k] = y % 360.0
     return grid, None
 
 
