@@ -121,6 +121,7 @@ def _specs() -> list[tuple[str, Callable[..., Any], dict[str, Any]]]:
         ("lsh_projections", lr.lsh_projections, {"bins": 8, "rounds": 2, "seed": 0}),
         ("random_frame", lr.random_frame, {"seed": 0}),
         ("knn", lr.knn, {"points": PTS, "queries": PTS2, "k": 2}),
+        ("planar_normals", lr.planar_normals, {"points": PTS, "k": 4, "flatness": 0.05}),
         ("mutual_matches", lr.mutual_matches, {"feat_src": FEAT, "feat_tgt": FEAT[::-1]}),
         ("overlap_ratio", lr.overlap_ratio, {"src": PTS, "tgt": PTS2, "transform": eye, "r": 0.05}),
         ("radius_pairs", lr.radius_pairs, {"src": PTS, "tgt": PTS2, "r": 0.05, "transform": eye}),

@@ -169,6 +169,32 @@ def test_registers_shortcut_stops_after_a_confident_sample(real_pair):
             lr.register(p.source, p.target, sc2_sample=bad)
 
 
+def test_the_shortcuts_sample_decides_on_a_turned_pair(real_pair):
+    """On the real pair turned by 150° the shortcut's sample is short of a fifth inliers:
+    its winner, refitted on all the matches, is still what the shortcut judges (no full
+    estimator after it), and the answer is the full estimator's no. Unturned, both say yes."""
+    import lahnet_rs.rotation_search as rs
+
+    p = real_pair
+    model = lr.load_model(Path(lr.__file__).parent / "weights" / "default")
+    turned = (p.source @ yaw_rotations(12)[5].T).astype(np.float32)
+    for source, yes in ((turned, False), (p.source, True)):
+        src, tgt, ti = rs._prepare(source, p.target, 0.05, 5000, 0)
+        out = {}
+        for sample in (rs.REGISTER_SC2_SAMPLE, 0):
+            out[sample] = rs._shortcut(model, src, tgt, 0.05, ti, 5000, 0.1, 0, sample)
+        (quick, quick_yes, tp, _), (full, full_yes, *_) = out[rs.REGISTER_SC2_SAMPLE], out[0]
+        q = quick.scored
+        n = len(q.correspondences)
+        assert n >= 2 * rs.REGISTER_SC2_SAMPLE and len(q.result.inliers) == n
+        assert q.result.sampled and not full.scored.result.sampled
+        assert quick_yes == full_yes == yes
+        # a pass that stops at SAMPLE_SHARE stops (yes) or hands over to the full run (no)
+        pts = (quick.sp[q.source_index], tp[q.target_index], q.correspondences)
+        stopping = lr.sc2(*pts, distance=0.1, **rs.sampled_pass(rs.REGISTER_SC2_SAMPLE))
+        assert stopping.sampled == yes
+
+
 def test_the_cli_reports_the_shortcut_and_can_switch_it_off(real_pair, tmp_path, capsys):
     from lahnet_rs.cli import main
 

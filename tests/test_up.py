@@ -36,6 +36,42 @@ def test_leveling_turns_up_onto_the_axis():
     np.testing.assert_allclose(leveling(u) @ [1.0, 0, 0], [1.0, 0, 0], atol=1e-12)
 
 
+def _numpy_normals(p: np.ndarray, k: int, flatness: float) -> np.ndarray:
+    """The plain numpy reference of ``lr.planar_normals`` (what up.py ran before)."""
+    _, idx = lr.knn(p, p, k)
+    nb = p[idx].astype(np.float64)
+    nb -= nb.mean(1, keepdims=True)
+    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
+    flat = w[:, 0] <= flatness * np.maximum(w.sum(1), 1e-30)
+    return v[flat, :, 0]
+
+
+def test_planar_normals_equal_the_numpy_reference():
+    """A furnished room at 5 cm: the same planar points, in order, and the same normals up
+    to sign; the same for any thread count. Bad arguments raise."""
+    room = lr.voxel_downsample(lr.data.synthetic_room(40_000, seed=3), 0.05)
+    for k, flatness in ((16, 0.05), (8, 0.01)):
+        ref = _numpy_normals(room, k, flatness)
+        with lr.num_threads(1):
+            one = lr.planar_normals(room, k, flatness)
+        got = lr.planar_normals(room, k, flatness)
+        assert 0 < len(ref) < len(room) and got.shape == ref.shape and got.dtype == np.float64
+        np.testing.assert_array_equal(one, got)
+        off = np.minimum(np.abs(got - ref).max(1), np.abs(got + ref).max(1))
+        assert off.max() < 1e-9
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
+    for bad, err in (
+        ({"k": 0}, ValueError),
+        ({"k": len(room) + 1}, ValueError),
+        ({"flatness": -0.1}, ValueError),
+        ({"flatness": "a"}, TypeError),
+    ):
+        with pytest.raises(err, match=next(iter(bad))):
+            lr.planar_normals(room, **bad)
+    with pytest.raises(ValueError):
+        lr.planar_normals(np.full((20, 3), np.nan, np.float32))
+
+
 def test_estimate_up_follows_a_tilted_floor():
     """A furnished room (floor, walls, boxes) tilted by 30° and 40°: the estimate is the
     tilted z axis within a degree, starting from the nominal axis."""

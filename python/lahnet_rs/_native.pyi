@@ -37,6 +37,9 @@ def top_k_matches(
 def knn(
     pts: npt.NDArray[np.float32], queries: npt.NDArray[np.float32], k: int
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]: ...
+def planar_normals(
+    pts: npt.NDArray[np.float32], k: int, flatness: float
+) -> npt.NDArray[np.float64]: ...
 def radius_pairs(
     src: npt.NDArray[np.float32],
     tgt: npt.NDArray[np.float32],

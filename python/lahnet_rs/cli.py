@@ -499,8 +499,8 @@ def _parser() -> argparse.ArgumentParser:
         "--sc2-sample",
         type=int,
         default=REGISTER_SC2_SAMPLE,
-        help="the shortcut's sc2 first runs on this many matches and stops there when a "
-        "fifth of them are inliers (0: always the full estimator)",
+        help="the shortcut's sc2 runs on this many of its matches and refits its winner "
+        "on all of them (0: always the full estimator)",
     )
     _search_args(
         p,

@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from . import _native
-from ._validate import as_points, integer, positive_float
+from ._validate import as_points, integer, number, positive_float
 from .windows import Windows
 
 #: Partition schemes, the default first (chosen by window compactness, docs/windows.md).
@@ -54,6 +54,18 @@ def voxelize(points: Any, voxel_size: float) -> tuple[npt.NDArray[np.int32], npt
     pts = as_points(points)
     _kept, index, coords = _native.voxel_downsample(pts, positive_float(voxel_size, "voxel_size"))
     return coords, index
+
+
+def planar_normals(points: Any, k: int = 16, flatness: float = 0.05) -> npt.NDArray[np.float64]:
+    """Unit normals (M, 3) float64 of the points whose ``k`` nearest points (themselves
+    included) lie on a plane: the principal-component fit's least variance is at most
+    ``flatness`` of the total. In point order; a normal's sign is not defined."""
+    pts = as_points(points)
+    n = integer(k, "k", minimum=1, maximum=len(pts) if len(pts) else 1)
+    f = number(flatness, "flatness")
+    if not np.isfinite(f) or f < 0:
+        raise ValueError(f"flatness must be a finite number >= 0, got {flatness!r}")
+    return _native.planar_normals(pts, n, f)
 
 
 def partition(

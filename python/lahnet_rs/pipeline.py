@@ -349,13 +349,13 @@ def register(
     the other sensor saw empty, and two-sided registration picks its direction the same way
     (:mod:`lahnet_rs.freespace`; docs/evaluation.md, "Free space"); ``free_space_rivals``
     widens the candidates judged so (:func:`lahnet_rs.rotation_search.search`).
-    ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches and keeps that
-    estimate, refitted on all of them, when a fifth of the sample are its inliers (an easy
-    pair: several times faster); 0 always runs the full estimator (docs/estimation.md,
-    "A sampled first pass"). ``yaw_candidates``: ``"staged"`` (the default) describes first
-    the four grid yaws nearest those that align the two clouds' levelled walls
-    (:mod:`lahnet_rs.yaw`) and the rest of the grid only when their estimate is not
-    confident (``CONFIDENT_SHARE`` of its matches inliers; ``Registration.search_early``);
+    ``sc2_sample``: the shortcut's sc2 runs on this many of its matches and refits that
+    winner on all of them (several times faster; the shortcut's yes or no was the full
+    estimator's on every pair measured); 0 always runs the full estimator
+    (docs/estimation.md, "The shortcut's sample decides"). ``yaw_candidates``:
+    ``"staged"`` (the default) describes first the four grid yaws nearest those that
+    align the two clouds' levelled walls (:mod:`lahnet_rs.yaw`) and the rest of the grid
+    only when their estimate is not confident (``CONFIDENT_SHARE`` of its matches inliers; ``Registration.search_early``);
     ``"grid"`` always the whole grid; ``"walls"`` the four wall yaws instead of the grid
     (faster, but fewer pairs registered); ``"snapped"`` the grid with those yaws in it
     (docs/evaluation.md, "Yaw prior" and "Staged yaw candidates"). The

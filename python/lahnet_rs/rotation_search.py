@@ -89,18 +89,24 @@ SCORERS = ("sc2", "ransac")
 #: nearest-feature matches are inliers of the estimate. Set on the dev-train pairs, where
 #: wrong estimates reached 0.26 at most (docs/evaluation.md, "Shortcut").
 SHORTCUT_RATIO = 0.4
-#: ``register``'s ``sc2_sample``: the shortcut's sc2 first runs on this many of its matches
-#: and stops there when at least ``SAMPLE_SHARE`` of them are inliers of its winner
-#: (``lr.sc2(sample=)``). On the unseen-scene proxy wrong winners of a 1000 sample had at
-#: most 77 inliers (docs/estimation.md, "A sampled first pass").
+#: ``register``'s ``sc2_sample``: the shortcut's sc2 runs on this many of its matches and
+#: refits that winner on all of them (``lr.sc2(sample=, sample_inliers=0)``). The shortcut
+#: only asks whether ``SHORTCUT_RATIO`` of the matches are inliers, and a sample short of
+#: ``SAMPLE_SHARE`` inliers never led to a yes: on 1034 shortcut calls its refit reached a
+#: share of 0.214 at most (docs/estimation.md, "The shortcut's sample decides").
+#: ``lr.sc2``'s own sampled pass stops at ``SAMPLE_SHARE`` (:func:`sampled_pass`): on the
+#: unseen-scene proxy wrong winners of a 1000 sample had at most 77 inliers
+#: (docs/estimation.md, "A sampled first pass").
 REGISTER_SC2_SAMPLE = 1000
 SAMPLE_SHARE = 0.2
 
 
-def sampled_pass(sample: int) -> dict[str, int]:
+def sampled_pass(sample: int, final: bool = False) -> dict[str, int]:
     """``lr.sc2``'s keywords for a first pass on ``sample`` matches that stops at
-    ``SAMPLE_SHARE`` of them inliers (0: none)."""
-    return {"sample": sample, "sample_inliers": int(np.ceil(SAMPLE_SHARE * sample))}
+    ``SAMPLE_SHARE`` of them inliers (0: none); ``final``: that always stops (the full
+    estimator then runs only on fewer than ``2 * sample`` matches)."""
+    share = 0.0 if final else SAMPLE_SHARE
+    return {"sample": sample, "sample_inliers": int(np.ceil(share * sample))}
 
 
 #: The search's yaw candidates (``yaw_candidates``): the grid, the wall prior's four yaws
@@ -280,9 +286,9 @@ def _score(
 ) -> Scored:
     """Inliers of ``num_points`` sampled source voxels matched with the target sample
     ``ti``, and the estimate: ``"ransac"`` on the mutual matches, ``"sc2"`` on every
-    nearest feature (with up to ``alternatives`` runner-ups; ``sample``: sc2's sampled first
-    pass, stopping at ``SAMPLE_SHARE`` inliers). Each score draws from its own ``seed``, so it
-    does not depend on which others are scored."""
+    nearest feature (with up to ``alternatives`` runner-ups; ``sample``: sc2 on that many of
+    the matches, refitted on all: :func:`sampled_pass` ``final``). Each score draws from
+    its own ``seed``, so it does not depend on which others are scored."""
     from .correspond import mutual_matches
     from .ransac import ransac, sc2
 
@@ -292,7 +298,7 @@ def _score(
     if len(c) < 3:
         return Scored(0, si, ti, c)
     if scorer == "sc2":
-        opts = sampled_pass(sample)
+        opts = sampled_pass(sample, final=True)
         est = sc2(pts[si], tp[ti], c, distance=distance, alternatives=alternatives, **opts)
     else:
         seed = int(rng.integers(1 << 31))
@@ -519,10 +525,9 @@ def search(
     ``CONFIDENT_INLIERS``), it takes the place of the yaw search's winner: no yaw candidate
     is described, nor is it re-oriented (that round cost half of ``register``'s time for
     the same dev-val recall; docs/evaluation.md, "Shortcut"). Otherwise the search runs,
-    reusing that description of the target. ``sc2_sample`` > 0 lets that score's sc2 stop
-    after a first pass on so many of its matches when ``SAMPLE_SHARE`` of them are inliers
-    of its winner (``lr.sc2(sample=)``): an easy pair then costs a fraction of the full
-    estimator.
+    reusing that description of the target. ``sc2_sample`` > 0 runs that score's sc2 on so
+    many of its matches and refits its winner on all of them (``REGISTER_SC2_SAMPLE``):
+    a fraction of the full estimator's cost, and the same yes or no.
 
     With ``free_space`` the kept candidate is the one, among those with at least
     ``FREE_SPACE_SHARE`` of the most inliers, that puts the fewest points in the space the

@@ -44,14 +44,9 @@ class Up:
 
 def _normals(p: np.ndarray) -> np.ndarray:
     """Unit normals of the planar neighbourhoods of ``p`` (PCA of ``NEIGHBOURS`` points)."""
-    from .correspond import knn
+    from .geometry import planar_normals
 
-    _, idx = knn(p, p, min(NEIGHBOURS, len(p)))
-    nb = p[idx].astype(np.float64)
-    nb -= nb.mean(1, keepdims=True)
-    w, v = np.linalg.eigh(np.einsum("nki,nkj->nij", nb, nb))
-    flat = w[:, 0] <= FLATNESS * np.maximum(w.sum(1), 1e-30)
-    return v[flat, :, 0]
+    return planar_normals(p, min(NEIGHBOURS, len(p)), FLATNESS)
 
 
 def estimate_up(points: object, voxel_size: float, axis: int = 1) -> Up:

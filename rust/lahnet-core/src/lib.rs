@@ -16,6 +16,7 @@ pub mod knn;
 pub mod lsh;
 pub mod lzf;
 pub mod matching;
+pub mod normals;
 pub mod plan;
 pub mod points;
 pub mod ransac;

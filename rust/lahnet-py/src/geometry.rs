@@ -135,3 +135,19 @@ pub fn lzf_decompress<'py>(
     let out = run(py, || lahnet_core::lzf::decompress(data, size))?;
     Ok(pyo3::types::PyBytes::new(py, &out))
 }
+
+/// Unit normals `(M, 3)` f64 of the points whose `k`-neighbourhood is planar (its least
+/// scatter at most `flatness` of the total), in point order; signs are not defined.
+#[pyfunction]
+pub fn planar_normals<'py>(
+    py: Python<'py>,
+    pts: PyReadonlyArray2<'py, f32>,
+    k: usize,
+    flatness: f64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let p = points(&pts)?;
+    let n = run(py, move || {
+        lahnet_core::normals::planar_normals(&p, k, flatness)
+    })?;
+    mat(py, n.into_iter().flatten().collect(), 3)
+}

@@ -50,7 +50,8 @@ mod _native {
     };
     #[pymodule_export]
     use super::geometry::{
-        lsh_projections, lzf_decompress, partition, random_frame, schemes, voxel_downsample,
+        lsh_projections, lzf_decompress, partition, planar_normals, random_frame, schemes,
+        voxel_downsample,
     };
     #[pymodule_export]
     use super::plan::{cat_kernel_maps, geometry_plan};
