@@ -206,7 +206,10 @@ def test_the_cli_reports_the_shortcut_and_can_switch_it_off(real_pair, tmp_path,
     assert main([*args, "--no-shortcut", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["search_shortcut"] is False and len(out["search_scores"]) == 12
-    assert out["sc2_sampled"] is False  # the search's estimates are full sc2 runs
+    # the staged search's first stage stopped; its estimate came from sc2's sampled pass
+    assert out["search_early"] is True and out["sc2_sampled"] is True
+    assert main([*args, "--no-shortcut", "--json", "--sc2-sample", "0"]) == 0
+    assert json.loads(capsys.readouterr().out)["sc2_sampled"] is False  # full sc2 runs
     assert main([*args, "--one-sided", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["sc2_sampled"] is True
     assert main([*args, "--one-sided", "--json", "--sc2-sample", "0"]) == 0

@@ -11,7 +11,14 @@ import pytest
 import lahnet_rs as lr
 from lahnet_rs.data import ThreeDMatchBenchmark
 from lahnet_rs.metrics import rre, rte
-from lahnet_rs.rotation_search import _prior_first, confident, grid_yaws, search, yaws_about
+from lahnet_rs.rotation_search import (
+    _prior_first,
+    confident,
+    grid_yaws,
+    search,
+    unturned,
+    yaws_about,
+)
 from lahnet_rs.up import estimate_up, leveling
 from lahnet_rs.yaw import MIN_PEAK_RATIO, MIN_WALLS, prior, wall_histogram, yaw_gap
 
@@ -149,8 +156,11 @@ def test_the_staged_search_stops_at_the_priors_yaws_after_a_confident_estimate(t
     first = _prior_first(12, r.prior)
     assert first is not None and len(first) == 4 and r.index in first
     assert [k for k in range(12) if r.coarse_scores[k]] == sorted(first)
-    assert confident(r.scored)
-    reg = lr.register(src, tgt, two_sided=False)  # staged: the default
+    assert confident(r.scored) and not r.scored.result.sampled
+    quick = search(model, src, tgt, voxel_size=0.05, yaw_candidates="staged", sc2_sample=1000)
+    assert quick.early and quick.index == r.index and quick.scored.result.sampled
+    assert rre(unturned(quick.scored.transform, quick.rotation), truth) < 5
+    reg = lr.register(src, tgt, two_sided=False)  # staged and sampled: the defaults
     assert reg.search_early and reg.to_json()["search_early"] and reg.search_prior
     assert rre(reg.transform, truth) < 5 and rte(reg.transform, truth) < 0.1
     assert not lr.register(src, tgt, two_sided=False, yaw_candidates="grid").search_early
@@ -180,11 +190,22 @@ def test_without_a_confident_estimate_the_staged_search_is_the_grid_search(
     monkeypatch.setattr(rs, "FIRST_STAGE_FLOOR", 1.01)  # no first-stage winner worth turning
     hopeless = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
     assert calls == [1, 4, 8, 1]
+    # with register's sc2 sample the first stage's scores stop at it, and are made again in
+    # full for the grid stage
+    stops: list[bool] = []
+    score = rs._score
+    monkeypatch.setattr(
+        rs, "_score", lambda *a, **k: (lambda s: stops.append(rs._stopped(s)) or s)(score(*a, **k))
+    )
+    sampled = search(
+        model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged", sc2_sample=1000
+    )
+    assert any(stops) and not sampled.scored.result.sampled
     monkeypatch.undo()
     monkeypatch.setattr(yw, "MIN_WALLS", 10**9)  # no cloud shows that many walls
     blind = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
     assert blind.prior is not None and not blind.prior.usable
-    for r in (staged, hopeless, blind):
+    for r in (staged, hopeless, blind, sampled):
         assert not r.early and r.index == grid.index and r.scores == grid.scores
         assert r.coarse_scores == grid.coarse_scores and r.violations == grid.violations
         assert np.array_equal(r.src_features, grid.src_features)

@@ -174,7 +174,6 @@ def register_command(args: argparse.Namespace) -> int:
         mutual=args.mutual,
         two_sided=not args.one_sided,
         up_axis="xyz".index(args.up_axis),
-        sc2_sample=args.sc2_sample,
         **_search_options(args),
     )
     if args.out:
@@ -353,6 +352,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "free_space": args.free_space,
         "free_space_rivals": args.free_space_rivals,
         "yaw_candidates": args.yaw_candidates,
+        "sc2_sample": args.sc2_sample,
     }
 
 
@@ -362,11 +362,20 @@ def _search_args(
     help: str,
     free_space: bool,
     rivals: bool | None = False,
+    sc2_sample: int = 0,
 ) -> None:
     """--rotation-search (its default and help differ by command), --reorient, --level,
-    --search-scorer, --no-shortcut, --free-space, --free-space-rivals (their defaults
-    differ by command) and --yaw-candidates."""
+    --search-scorer, --no-shortcut, --free-space, --free-space-rivals, --sc2-sample (their
+    defaults differ by command) and --yaw-candidates."""
     p.add_argument("--rotation-search", type=int, default=default, help=help)
+    p.add_argument(
+        "--sc2-sample",
+        type=int,
+        default=sc2_sample,
+        help="the shortcut's sc2 runs on this many of its matches and refits its winner on "
+        "all of them, and the staged search's first-stage scores stop after a first pass on "
+        "as many when a fifth of them are inliers (0: always the full estimator)",
+    )
     p.add_argument(
         "--yaw-candidates",
         choices=YAW_CANDIDATES,
@@ -495,19 +504,13 @@ def _parser() -> argparse.ArgumentParser:
         help="do not also register the target onto the source when the search was needed "
         "(by default the direction that fits tighter after ICP is kept)",
     )
-    p.add_argument(
-        "--sc2-sample",
-        type=int,
-        default=REGISTER_SC2_SAMPLE,
-        help="the shortcut's sc2 runs on this many of its matches and refits its winner "
-        "on all of them (0: always the full estimator)",
-    )
     _search_args(
         p,
         DEFAULT_ROTATION_SEARCH,
         "describe the source under this many yaw rotations about --up-axis and keep "
         "the candidate whose matches agree best (1: off)",
         free_space=False,  # a user's clouds may be in any frame
+        sc2_sample=REGISTER_SC2_SAMPLE,
     )
     p.add_argument(
         "--up-axis",

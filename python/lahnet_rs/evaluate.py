@@ -88,6 +88,9 @@ class EvalConfig:
     shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
     # grid | walls | snapped | staged: the search's yaws (rotation_search.py, yaw.py)
     yaw_candidates: str = DEFAULT_YAW_CANDIDATES
+    # sc2's sampled first passes in the search (rotation_search.search; 0: the full
+    # estimator, the protocol's; register's default is REGISTER_SC2_SAMPLE)
+    sc2_sample: int = 0
     # the search keeps the candidate that leaves the most free space empty (freespace.py):
     # 3DMatch fragments and KITTI scans are in their sensors' frames
     free_space: bool = True
@@ -143,6 +146,7 @@ class EvalConfig:
             self.rotation_search = DEFAULT_ROTATION_SEARCH if indoor else 1
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
+        integer(self.sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
         if self.free_space_rivals is None:
             lahnet_indoor = self.method == "lahnet" and self.benchmark != "KITTI"
             self.free_space_rivals = self.free_space is True and lahnet_indoor
@@ -297,6 +301,7 @@ class Features:
             free_space=self.cfg.free_space,
             free_space_rivals=self.cfg.free_space_rivals,
             yaw_candidates=self.cfg.yaw_candidates,
+            sc2_sample=self.cfg.sc2_sample,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

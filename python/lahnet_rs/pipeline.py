@@ -355,7 +355,8 @@ def register(
     (docs/estimation.md, "The shortcut's sample decides"). ``yaw_candidates``:
     ``"staged"`` (the default) describes first the four grid yaws nearest those that
     align the two clouds' levelled walls (:mod:`lahnet_rs.yaw`) and the rest of the grid
-    only when their estimate is not confident (``CONFIDENT_SHARE`` of its matches inliers; ``Registration.search_early``);
+    only when their estimate is not confident (``CONFIDENT_SHARE`` of its matches inliers;
+    ``Registration.search_early``);
     ``"grid"`` always the whole grid; ``"walls"`` the four wall yaws instead of the grid
     (faster, but fewer pairs registered); ``"snapped"`` the grid with those yaws in it
     (docs/evaluation.md, "Yaw prior" and "Staged yaw candidates"). The

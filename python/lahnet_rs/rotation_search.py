@@ -283,11 +283,12 @@ def _score(
     scorer: str = "ransac",
     alternatives: int = 0,
     sample: int = 0,
+    final: bool = False,
 ) -> Scored:
     """Inliers of ``num_points`` sampled source voxels matched with the target sample
     ``ti``, and the estimate: ``"ransac"`` on the mutual matches, ``"sc2"`` on every
-    nearest feature (with up to ``alternatives`` runner-ups; ``sample``: sc2 on that many of
-    the matches, refitted on all: :func:`sampled_pass` ``final``). Each score draws from
+    nearest feature (with up to ``alternatives`` runner-ups; ``sample``: sc2's first pass on
+    that many of the matches, :func:`sampled_pass`, ``final`` or not). Each score draws from
     its own ``seed``, so it does not depend on which others are scored."""
     from .correspond import mutual_matches
     from .ransac import ransac, sc2
@@ -298,7 +299,7 @@ def _score(
     if len(c) < 3:
         return Scored(0, si, ti, c)
     if scorer == "sc2":
-        opts = sampled_pass(sample, final=True)
+        opts = sampled_pass(sample, final)
         est = sc2(pts[si], tp[ti], c, distance=distance, alternatives=alternatives, **opts)
     else:
         seed = int(rng.integers(1 << 31))
@@ -403,7 +404,17 @@ def _shortcut(
         told = None if kt is None else (kt.points, kt.features)
         pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size, described=told)
     s = _score(
-        pts[0], feats[0], tp, tfs[0], ti, num_points, distance, [seed, 11], "sc2", sample=sample
+        pts[0],
+        feats[0],
+        tp,
+        tfs[0],
+        ti,
+        num_points,
+        distance,
+        [seed, 11],
+        "sc2",
+        sample=sample,
+        final=True,
     )
     agrees = s.count >= CONFIDENT_INLIERS and s.count >= SHORTCUT_RATIO * len(s.correspondences)
     return _Track(0, np.eye(3), s, pts[0], feats[0], tfs[0]), agrees, tp, tfs[0]
@@ -429,7 +440,8 @@ class _Track:
 class _Again:
     """What re-describing and re-scoring a turned source needs: the model, the thinned
     source, the voxelised target with its description ``(tp, tf)``, the target sample
-    ``ti`` and the scoring settings."""
+    ``ti`` and the scoring settings (``sample``: sc2's stopping first pass for the staged
+    search's first stage, 0: none)."""
 
     model: Any
     src: np.ndarray
@@ -443,9 +455,11 @@ class _Again:
     seed: int
     scorer: str
     alternatives: int = 0
+    sample: int = 0
 
-    def reorient(self, tracks: list[_Track], rounds: int) -> _Track:
-        """``rounds`` of re-orientation (see :func:`search`); the best-scoring track."""
+    def reorient(self, tracks: list[_Track], rounds: int, sample: int = 0) -> _Track:
+        """``rounds`` of re-orientation (see :func:`search`); the best-scoring track
+        (``sample``: the scores' sc2 first pass, :func:`_score`)."""
         for r in range(rounds):
             live = [t for t in tracks if t.live and t.scored.count >= 3]  # < 3: no turn
             if not live:
@@ -468,6 +482,7 @@ class _Again:
                     seed,
                     self.scorer,
                     self.alternatives,
+                    sample,
                 )
                 t.history.append(s2.count)
                 if s2.count > t.scored.count:
@@ -527,7 +542,9 @@ def search(
     the same dev-val recall; docs/evaluation.md, "Shortcut"). Otherwise the search runs,
     reusing that description of the target. ``sc2_sample`` > 0 runs that score's sc2 on so
     many of its matches and refits its winner on all of them (``REGISTER_SC2_SAMPLE``):
-    a fraction of the full estimator's cost, and the same yes or no.
+    a fraction of the full estimator's cost, and the same yes or no. It also gives the
+    staged search's first-stage scores sc2's stopping first pass (:func:`sampled_pass`);
+    a fallback scores those candidates again in full.
 
     With ``free_space`` the kept candidate is the one, among those with at least
     ``FREE_SPACE_SHARE`` of the most inliers, that puts the fewest points in the space the
@@ -571,8 +588,8 @@ def search(
     ks, kt = _matching(src, voxel_size, ks), _matching(tgt, voxel_size, kt)
     described = None if kt is None else (kt.points, kt.features)
     desc_s = None
+    sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
     if shortcut and scorer == "sc2":
-        sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
         track, agrees, tp, tf = _shortcut(
             model, src, tgt, voxel_size, ti, num_points, d, seed, sample, (ks, kt)
         )
@@ -591,7 +608,9 @@ def search(
     rots = np.einsum("ji,kjl,lm->kim", lt, _yaw_turns(yaws, rots, axis), ls)  # L_t^T Y_k L_s
     alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
     tp, tf = (None, None) if described is None else described
-    again = _Again(model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer, alts)
+    again = _Again(
+        model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer, alts, sample
+    )
     cands = _Candidates(again, rots)
     how = {"rounds": rounds, "free_space": free_space, "rivals": free_space_rivals}
     base = {"ups": ups, "yaws": yaws, "prior": pr}
@@ -608,6 +627,11 @@ def confident(s: Scored) -> bool:
     """At least ``CONFIDENT_SHARE`` of the estimate's matches (and ``CONFIDENT_INLIERS``)
     are its inliers."""
     return s.count >= CONFIDENT_INLIERS and s.count >= CONFIDENT_SHARE * len(s.correspondences)
+
+
+def _stopped(s: Scored) -> bool:
+    """Whether the score's sc2 stopped after its sampled first pass."""
+    return bool(getattr(s.result, "sampled", False))
 
 
 def _prior_first(steps: int, pr: YawPrior | None) -> list[int] | None:
@@ -667,12 +691,14 @@ class _Candidates:
         if a.tp is None:  # the target's description (an Interaction T.'s: unused)
             self.again = replace(a, tp=tp, tf=tfs[0])
 
-    def score(self, k: int, coarse: bool = False) -> Scored:
+    def score(self, k: int, coarse: bool = False, sample: int = 0) -> Scored:
+        """Candidate ``k``'s coarse or full score (``sample``: sc2's stopping first pass; a
+        score that stopped there is made again in full when a full one is asked for)."""
         a, (pts, feats, tf) = self.again, self.copies[k]
         if coarse:
             m = min(COARSE_POINTS, a.num_points)
             return _score(pts, feats, a.tp, tf, a.ti[:m], m, a.distance, [a.seed, 8, k])
-        if k not in self.full:
+        if k not in self.full or (not sample and _stopped(self.full[k])):
             self.full[k] = _score(
                 pts,
                 feats,
@@ -684,6 +710,7 @@ class _Candidates:
                 [a.seed, 9, k],
                 a.scorer,
                 a.alternatives,
+                sample,
             )
         return self.full[k]
 
@@ -713,8 +740,9 @@ class _Candidates:
                 self.coarse[k] = self.score(k, coarse=True).count
         sub = [self.coarse[k] for k in ks]
         full = [ks[int(np.argmax(sub))]] if single else [ks[i] for i in _to_score(sub, far)]
+        sample = self.again.sample if single else 0
         for k in full:
-            self.score(k)
+            self.score(k, sample=sample)
         f = self.full[full[0]]
         if single and f.count < FIRST_STAGE_FLOOR * len(f.correspondences):
             rounds = 0  # hopeless: not worth a re-orientation
@@ -726,7 +754,7 @@ class _Candidates:
             starts.append(ks[rival])
         tracks = [self.track(k) for k in starts]
         a = self.again
-        kept = a.reorient(tracks, rounds)
+        kept = a.reorient(tracks, rounds, sample)
         n = len(self.rots)
         scores = [self.full[k].count if k in full else 0 for k in range(n)]
         coarse = [self.coarse[k] if k in ks else 0 for k in range(n)]
@@ -734,7 +762,9 @@ class _Candidates:
             return _Stage(kept, tracks, scores, coarse)
         running = [ks[i] for i in _in_the_running(sub, [ks.index(k) for k in full])]
         scored = full + (running if rivals and not single else [])
-        pool = tracks + [_Track(k, self.rots[k], self.score(k), *self.copies[k]) for k in scored]
+        pool = tracks + [
+            _Track(k, self.rots[k], self.score(k, sample=sample), *self.copies[k]) for k in scored
+        ]
         kept, fewest = _least_free_space(pool, a.src, a.tgt, a.voxel_size, a.distance)
         return _Stage(kept, tracks, scores, coarse, fewest)
 
