@@ -184,8 +184,9 @@ def test_without_a_confident_estimate_the_staged_search_is_the_grid_search(
     monkeypatch.setattr(rs, "CONFIDENT_SHARE", 1.01)
     staged = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")
     # the shortcut's try; the first stage and its winner's re-orientation; the rest of the
-    # grid and the grid winner's re-orientation
-    assert calls == [1, 4, 1, 8, 1]
+    # grid. The grid's winner is the first stage's, with the same estimate, so its
+    # re-orientation (copy and score) is the first stage's, reused
+    assert calls == [1, 4, 1, 8]
     calls.clear()
     monkeypatch.setattr(rs, "FIRST_STAGE_FLOOR", 1.01)  # no first-stage winner worth turning
     hopeless = search(model, src, tgt, voxel_size=0.05, free_space=True, yaw_candidates="staged")

@@ -456,6 +456,10 @@ class _Again:
     scorer: str
     alternatives: int = 0
     sample: int = 0
+    # Re-oriented copies by turn, and their full scores by (round, start, turn): a fallback's
+    # grid stage that turns its winner as the first stage did reuses them.
+    made: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
+    scored: dict[tuple[int, int, bytes], Scored] = field(default_factory=dict)
 
     def reorient(self, tracks: list[_Track], rounds: int, sample: int = 0) -> _Track:
         """``rounds`` of re-orientation (see :func:`search`); the best-scoring track
@@ -465,31 +469,53 @@ class _Again:
             if not live:
                 break
             turns = [t.scored.transform[:3, :3] @ t.rot for t in live]  # source -> target
-            copies = [(self.src @ u.T).astype(np.float32) for u in turns]
-            p2, f2, _, tfs2 = _features(
-                self.model, copies, self.tgt, self.voxel_size, described=(self.tp, self.tf)
-            )
-            for i, (t, u) in enumerate(zip(live, turns, strict=True)):
-                seed = [self.seed, 10, r, t.start]
-                s2 = _score(
-                    p2[i],
-                    f2[i],
-                    self.tp,
-                    tfs2[i],
-                    self.ti,
-                    self.num_points,
-                    self.distance,
-                    seed,
-                    self.scorer,
-                    self.alternatives,
-                    sample,
-                )
+            self._describe(turns)
+            for t, u in zip(live, turns, strict=True):
+                sp, sf, tf = self.made[u.tobytes()]
+                s2 = self._score(r, t.start, u, sample)
                 t.history.append(s2.count)
                 if s2.count > t.scored.count:
-                    t.rot, t.scored, t.sp, t.sf, t.tf = u, s2, p2[i], f2[i], tfs2[i]
+                    t.rot, t.scored, t.sp, t.sf, t.tf = u, s2, sp, sf, tf
                 else:
                     t.live = False
         return max(tracks, key=lambda t: t.scored.count)  # ties: the first (the winner's)
+
+    def _describe(self, turns: list[np.ndarray]) -> None:
+        """The copies of the source turned by ``turns`` not made yet, in one batch (a copy's
+        features do not depend on its batch)."""
+        new = list({u.tobytes(): u for u in turns if u.tobytes() not in self.made}.values())
+        if not new:
+            return
+        copies = [(self.src @ u.T).astype(np.float32) for u in new]
+        p2, f2, _, tfs2 = _features(
+            self.model, copies, self.tgt, self.voxel_size, described=(self.tp, self.tf)
+        )
+        for i, u in enumerate(new):
+            self.made[u.tobytes()] = (p2[i], f2[i], tfs2[i])
+
+    def _score(self, r: int, start: int, turn: np.ndarray, sample: int) -> Scored:
+        """Round ``r``'s score of the copy turned by ``turn`` of the track from ``start``
+        (its own seed); a full score made before is reused where a full one is asked for."""
+        key = (r, start, turn.tobytes())
+        known = self.scored.get(key)
+        if known is not None and not sample and not _stopped(known):
+            return known
+        sp, sf, tf = self.made[turn.tobytes()]
+        s2 = _score(
+            sp,
+            sf,
+            self.tp,
+            tf,
+            self.ti,
+            self.num_points,
+            self.distance,
+            [self.seed, 10, r, start],
+            self.scorer,
+            self.alternatives,
+            sample,
+        )
+        self.scored[key] = s2
+        return s2
 
 
 def search(
