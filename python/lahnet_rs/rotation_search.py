@@ -587,7 +587,8 @@ def search(
     re-oriented (not when fewer than ``FIRST_STAGE_FLOOR`` of its matches are inliers);
     when that estimate is :func:`confident` it is kept (``SearchResult.early``)
     and the rest of the grid is never described, otherwise the grid search runs, reusing
-    every description and score, to the same result as ``"grid"``. ``SearchResult.yaws``
+    every description and score (re-orientations included), to the same result as
+    ``"grid"``. ``SearchResult.yaws``
     says which were searched.
 
     ``known``: the unturned source's and target's :class:`Described` from an earlier search
