@@ -10,9 +10,11 @@ wall time of ``lr.register`` one-sided with the grid, with the wall prior's yaws
 the prior's first), then two-sided with the backward direction always searched (as before
 ``CONFIDENT_FORWARD``), without and with the backward search's reuse of the forward one's
 descriptions (both with the grid), then two-sided with the backward only below
-``CONFIDENT_FORWARD``: grid, walls and staged (the default); success against the ground
-truth (the benchmark's RMSE <= 0.2 m). Bundled weights unless ``--weights``, model loaded
-once, one run per cell, all in one process. Needs ../shared (the dev scene).
+``CONFIDENT_FORWARD``: grid, walls, staged with the full sc2 everywhere (``sc2_sample=0``)
+and staged (the default: sampled sc2 in the shortcut and the first stage); success
+against the ground truth (the benchmark's RMSE <= 0.2 m). Bundled weights unless
+``--weights``, model loaded once, one run per cell, all in one process. Needs ../shared
+(the dev scene).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ VARIANTS = {
     "always back": GRID,
     "grid two-sided": GRID,
     "walls two-sided": {"yaw_candidates": "walls"},
+    "staged two-sided, full sc2": {"yaw_candidates": "staged", "sc2_sample": 0},
     "staged two-sided": {"yaw_candidates": "staged"},
 }
 
