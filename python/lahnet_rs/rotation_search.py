@@ -497,11 +497,16 @@ class _Again:
         """Round ``r``'s score of the copy turned by ``turn`` of the track from ``start``
         (its own seed); a full score made before is reused where a full one is asked for."""
         key = (r, start, turn.tobytes())
-        known = self.scored.get(key)
-        if known is not None and not sample and not _stopped(known):
-            return known
-        sp, sf, tf = self.made[turn.tobytes()]
-        s2 = _score(
+        if not _reusable(self.scored.get(key), sample):
+            sp, sf, tf = self.made[turn.tobytes()]
+            self.scored[key] = self.full_score(sp, sf, tf, [self.seed, 10, r, start], sample)
+        return self.scored[key]
+
+    def full_score(
+        self, sp: np.ndarray, sf: np.ndarray, tf: np.ndarray, seed: list[int], sample: int
+    ) -> Scored:
+        """A copy's full score with the search's settings (:func:`_score`)."""
+        return _score(
             sp,
             sf,
             self.tp,
@@ -509,13 +514,11 @@ class _Again:
             self.ti,
             self.num_points,
             self.distance,
-            [self.seed, 10, r, start],
+            seed,
             self.scorer,
             self.alternatives,
             sample,
         )
-        self.scored[key] = s2
-        return s2
 
 
 def search(
@@ -588,8 +591,7 @@ def search(
     when that estimate is :func:`confident` it is kept (``SearchResult.early``)
     and the rest of the grid is never described, otherwise the grid search runs, reusing
     every description and score (re-orientations included), to the same result as
-    ``"grid"``. ``SearchResult.yaws``
-    says which were searched.
+    ``"grid"``. ``SearchResult.yaws`` says which were searched.
 
     ``known``: the unturned source's and target's :class:`Described` from an earlier search
     of the same clouds (``SearchResult.described``, in that search's roles), used where
@@ -661,6 +663,12 @@ def _stopped(s: Scored) -> bool:
     return bool(getattr(s.result, "sampled", False))
 
 
+def _reusable(known: Scored | None, sample: int) -> bool:
+    """Whether a score made before answers a request with ``sample``: any does for a
+    sampled one; only one that did not stop at its sample does for a full one."""
+    return known is not None and (bool(sample) or not _stopped(known))
+
+
 def _prior_first(steps: int, pr: YawPrior | None) -> list[int] | None:
     """The staged search's first candidates: the grid yaws nearest the wall prior's (the
     higher peak first; None when the prior is not usable)."""
@@ -725,20 +733,8 @@ class _Candidates:
         if coarse:
             m = min(COARSE_POINTS, a.num_points)
             return _score(pts, feats, a.tp, tf, a.ti[:m], m, a.distance, [a.seed, 8, k])
-        if k not in self.full or (not sample and _stopped(self.full[k])):
-            self.full[k] = _score(
-                pts,
-                feats,
-                a.tp,
-                tf,
-                a.ti,
-                a.num_points,
-                a.distance,
-                [a.seed, 9, k],
-                a.scorer,
-                a.alternatives,
-                sample,
-            )
+        if not _reusable(self.full.get(k), sample):
+            self.full[k] = a.full_score(pts, feats, tf, [a.seed, 9, k], sample)
         return self.full[k]
 
     def track(self, k: int) -> _Track:
