@@ -6,8 +6,9 @@
 //! output rows are cut into fixed blocks; a block finds its pairs of each offset by binary
 //! search (pairs are sorted by row within an offset) and accumulates them into its own
 //! cache-resident output rows: a direct FMA loop for narrow layers, a gathered GEMM
-//! (`matrixmultiply`) for wide ones. No atomics, no global scatter, no gathered copy of
-//! the cloud. The input gradient is the same kernel on the transposed pairs with the
+//! (`matrixmultiply`) for wide ones; on CPUs with AVX-512 the f32 direct loop in 512-bit
+//! register tiles for every width it covers (`avx512`). No atomics, no global scatter, no
+//! gathered copy of the cloud. The input gradient is the same kernel on the transposed pairs with the
 //! weights transposed per offset; the weight gradient is a GEMM per offset.
 //!
 //! Blocks are fixed in size and each is summed by one task in a fixed order (offsets
@@ -16,6 +17,10 @@
 use crate::error::{invalid, Result};
 use crate::kernel_map::split_ranges;
 use rayon::prelude::*;
+use std::any::TypeId;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 /// Output rows per task.
 const ROW_BLOCK: usize = 512;
@@ -199,6 +204,36 @@ macro_rules! real {
 real!(f32, matrixmultiply::sgemm);
 real!(f64, matrixmultiply::dgemm);
 
+/// AVX-512F on this CPU, unless `LAHNET_AVX512=0` (read once: for CPUs whose clock drops
+/// under 512-bit work, and for timing the AVX2 loop beside it).
+#[cfg(target_arch = "x86_64")]
+fn has_avx512() -> bool {
+    static ON: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ON.get_or_init(|| {
+        std::env::var("LAHNET_AVX512").map_or(true, |v| v != "0")
+            && std::is_x86_feature_detected!("avx512f")
+    })
+}
+
+/// The AVX-512 tile shape for `c_out` f32 output columns where that loop runs.
+#[cfg(target_arch = "x86_64")]
+fn avx512_shape(c_out: usize) -> Option<(usize, usize)> {
+    avx512::shape(c_out).filter(|_| has_avx512())
+}
+
+/// `s` as f32 when `T` is f32.
+fn as_f32<T: 'static>(s: &[T]) -> Option<&[f32]> {
+    // SAFETY: T is f32 (same type id), so the cast is the identity.
+    (TypeId::of::<T>() == TypeId::of::<f32>())
+        .then(|| unsafe { std::slice::from_raw_parts(s.as_ptr().cast(), s.len()) })
+}
+
+fn as_f32_mut<T: 'static>(s: &mut [T]) -> Option<&mut [f32]> {
+    // SAFETY: as in `as_f32`.
+    (TypeId::of::<T>() == TypeId::of::<f32>())
+        .then(|| unsafe { std::slice::from_raw_parts_mut(s.as_mut_ptr().cast(), s.len()) })
+}
+
 fn check_sizes(x: usize, c_in: usize, n: usize, what: &str) -> Result<()> {
     if c_in == 0 {
         return invalid("channel counts must be positive");
@@ -244,11 +279,47 @@ struct Conv<'a, T> {
 impl<T: Real> Conv<'_, T> {
     fn block(&self, r0: usize, out: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
+        if let (Some(shape), Some(x), Some(w), Some(o)) = (
+            avx512_shape(self.c_out),
+            as_f32(self.x),
+            as_f32(self.w),
+            as_f32_mut(&mut *out),
+        ) {
+            // SAFETY: `avx512_shape` checked the CPU; the block's sizes are the caller's.
+            return unsafe { self.block_avx512(shape, x, w, r0, o) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             return unsafe { self.block_avx2(r0, out) };
         }
         self.block_any(r0, out)
+    }
+
+    /// The f32 direct loop in AVX-512 tiles of `shape` (vectors, pairs), every offset.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block_avx512(
+        &self,
+        shape: (usize, usize),
+        x: &[f32],
+        w: &[f32],
+        r0: usize,
+        out: &mut [f32],
+    ) {
+        let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
+        let r1 = r0 + out.len() / c_out;
+        for k in 0..p.volume() {
+            let (lo, hi) = p.span(k, r0, r1);
+            let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
+            let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
+            let run = match shape {
+                (1, _) => avx512::offset::<1, 8>,
+                (2, _) => avx512::offset::<2, 8>,
+                _ => avx512::offset::<4, 4>,
+            };
+            run(x, c_in, wk, c_out, rows, cols, r0, out);
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -447,6 +518,22 @@ struct Grad<'a, T> {
 
 impl<T: Real> Grad<'_, T> {
     fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
+        #[cfg(target_arch = "x86_64")]
+        if let (Some(shape), Some(x), Some(g), Some(o)) = (
+            avx512::grad_shape(self.c_out)
+                .filter(|_| self.c_in * self.c_out > GRAD_DIRECT_MAX && has_avx512()),
+            as_f32(self.x),
+            as_f32(self.g),
+            as_f32_mut(&mut *gw),
+        ) {
+            let run = match shape {
+                (1, _) => avx512::grad_offset::<1, 16>,
+                (2, _) => avx512::grad_offset::<2, 8>,
+                _ => avx512::grad_offset::<4, 4>,
+            };
+            // SAFETY: the CPU has AVX-512F (checked); the sizes are the caller's.
+            return unsafe { run(x, self.c_in, g, self.c_out, cols, rows, o) };
+        }
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
@@ -749,7 +836,7 @@ mod tests {
         let rows = vec![0, 0, 0, 1, 2, 2, 3, 3, 3, 3, 4];
         let cols = vec![0, 1, 2, 3, 4, 5, 0, 1, 2, 3, 4];
         let p = Pairs::new(rows, cols, vec![0, 11], 5, 6).unwrap();
-        for c_out in [8, 16, 32] {
+        for c_out in [8, 16, 32, 64, 128] {
             let x = dense(6 * 4, 1, |v| v);
             let w = dense(4 * c_out, 2, |v| v);
             let want = reference(&x, 4, &w, c_out, &p);
@@ -759,6 +846,37 @@ mod tests {
                 &want,
                 1e-4,
             );
+        }
+    }
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx512_tiles_equal_the_plain_loop_bit_for_bit() {
+        if !has_avx512() {
+            eprintln!("skipped: this CPU has no AVX-512F");
+            return;
+        }
+        // 16 / 32 / multiples of 64 columns: one to four vectors per tile, groups of 8 or 4
+        // pairs and their remainders; odd input widths.
+        for &(c_in, c_out) in &[(3, 16), (16, 32), (33, 32), (64, 64), (40, 128), (7, 192)] {
+            let p = random_pairs(700, 1300, 27, 11, false);
+            let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
+            let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
+            assert!(avx512_shape(c_out).is_some());
+            let fast = conv(&x, c_in, &w, c_out, &p).unwrap();
+            let job = Conv {
+                x: &x,
+                c_in,
+                w: &w,
+                c_out,
+                pairs: &p,
+            };
+            let mut plain = vec![0.0f32; 1300 * c_out];
+            for (b, chunk) in plain.chunks_mut(ROW_BLOCK * c_out).enumerate() {
+                let r0 = b * ROW_BLOCK;
+                job.direct_dyn(r0, r0 + chunk.len() / c_out, chunk);
+            }
+            assert!(fast == plain, "{c_in} x {c_out}");
         }
     }
 
@@ -809,9 +927,10 @@ mod tests {
 
     #[test]
     fn single_precision_weight_grad_matches_the_definition() {
-        // f32: (4, 16), (3, 16) the rank-1 loop; (64, 32), (16, 128) the gathered GEMM,
+        // f32: (4, 16), (3, 16) the rank-1 loop; (64, 32), (16, 128) the gathered GEMM
+        // (with AVX-512: its register tiles, and (5, 16), (33, 64) their remainders),
         // against the definition (not the f64 kernel, which shares the code)
-        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16), (16, 128)] {
+        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16), (16, 128), (5, 16), (33, 64)] {
             let p = random_pairs(300, 700, 27, 21, false);
             let x = dense(300 * c_in, 1, |v| v);
             let g = dense(700 * c_out, 2, |v| v);
