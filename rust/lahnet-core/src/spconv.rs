@@ -17,6 +17,7 @@
 use crate::error::{invalid, Result};
 use crate::kernel_map::split_ranges;
 use rayon::prelude::*;
+#[cfg(target_arch = "x86_64")]
 use std::any::TypeId;
 
 #[cfg(target_arch = "x86_64")]
@@ -24,6 +25,11 @@ mod avx512;
 
 /// Output rows per task.
 const ROW_BLOCK: usize = 512;
+/// Rows per segment of the AVX-512 weight gradient on large levels, and the widest layer
+/// (`c_in * c_out`) it runs for: one partial gradient per segment (27 x 64 x 64 floats,
+/// 442 KiB, stays in L2), 25 segments at 100k voxels.
+const GRAD_SEG: usize = 4096;
+const GRAD_SEG_MAX: usize = 64 * 128;
 /// Pairs per GEMM of the weight gradient.
 const GRAD_CHUNK: usize = 1024;
 /// Layers of other widths with `c_in * c_out` up to this run the plain FMA loop; wider
@@ -222,12 +228,14 @@ fn avx512_shape(c_out: usize) -> Option<(usize, usize)> {
 }
 
 /// `s` as f32 when `T` is f32.
+#[cfg(target_arch = "x86_64")]
 fn as_f32<T: 'static>(s: &[T]) -> Option<&[f32]> {
     // SAFETY: T is f32 (same type id), so the cast is the identity.
     (TypeId::of::<T>() == TypeId::of::<f32>())
         .then(|| unsafe { std::slice::from_raw_parts(s.as_ptr().cast(), s.len()) })
 }
 
+#[cfg(target_arch = "x86_64")]
 fn as_f32_mut<T: 'static>(s: &mut [T]) -> Option<&mut [f32]> {
     // SAFETY: as in `as_f32`.
     (TypeId::of::<T>() == TypeId::of::<f32>())
@@ -498,6 +506,17 @@ pub fn weight_grad<T: Real>(
 ) -> Result<Vec<T>> {
     check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
     check_sizes(g.len(), c_out, pairs.n_rows, "gradients")?;
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(_), Some(xf), Some(gf)) = (
+        avx512::grad_shape(c_out)
+            .filter(|_| has_avx512() && c_in * c_out <= GRAD_SEG_MAX && pairs.n_rows > GRAD_SEG),
+        as_f32(x),
+        as_f32(g),
+    ) {
+        let gw = weight_grad_segments(xf, c_in, gf, c_out, pairs);
+        // SAFETY: T is f32 (as_f32 succeeded), so the vector is reinterpreted as itself.
+        return Ok(unsafe { std::mem::transmute::<Vec<f32>, Vec<T>>(gw) });
+    }
     let mut out = vec![T::ZERO; pairs.volume() * c_in * c_out];
     out.par_chunks_mut(c_in * c_out)
         .enumerate()
@@ -507,6 +526,42 @@ pub fn weight_grad<T: Real>(
             job.offset(&pairs.cols[s..e], &pairs.rows[s..e], gw)
         });
     Ok(out)
+}
+
+/// The f32 weight gradient of a large level under AVX-512, by row segments: per offset
+/// over the whole cloud, the gathers stream every feature and gradient row from L3 once
+/// per offset; per segment of [`GRAD_SEG`] rows, block by block, each block's gradient
+/// rows and their neighbours' features stay in L2 for all offsets. Each segment sums into
+/// its own partial, and the partials are added in segment order, so the result does not
+/// depend on the thread count.
+#[cfg(target_arch = "x86_64")]
+fn weight_grad_segments(x: &[f32], c_in: usize, g: &[f32], c_out: usize, p: &Pairs) -> Vec<f32> {
+    let size = c_in * c_out;
+    let job = Grad { x, c_in, g, c_out };
+    let parts: Vec<Vec<f32>> = (0..p.n_rows.div_ceil(GRAD_SEG))
+        .into_par_iter()
+        .map(|s| {
+            let mut part = vec![0.0f32; p.volume() * size];
+            let end = ((s + 1) * GRAD_SEG).min(p.n_rows);
+            for b0 in (s * GRAD_SEG..end).step_by(ROW_BLOCK) {
+                let b1 = (b0 + ROW_BLOCK).min(end);
+                for (k, gw) in part.chunks_exact_mut(size).enumerate() {
+                    let (lo, hi) = p.span(k, b0, b1);
+                    if lo < hi {
+                        job.offset(&p.cols[lo..hi], &p.rows[lo..hi], gw);
+                    }
+                }
+            }
+            part
+        })
+        .collect();
+    let mut out = vec![0.0f32; p.volume() * size];
+    for part in parts {
+        for (o, v) in out.iter_mut().zip(part) {
+            *o += v;
+        }
+    }
+    out
 }
 
 struct Grad<'a, T> {
@@ -961,6 +1016,28 @@ mod tests {
             let one = run(1, c);
             assert_eq!(one, run(3, c));
             assert_eq!(one, run(8, c));
+        }
+    }
+
+    #[test]
+    fn segmented_weight_grad_matches_the_definition_on_any_thread_count() {
+        // more rows than one segment (AVX-512: partial sums per segment, added in order)
+        let (n_cols, n_rows) = (3000, 2 * GRAD_SEG + 700);
+        let p = random_pairs(n_cols, n_rows, 27, 13, false);
+        for &(c_in, c_out) in &[(32, 32), (24, 64), (64, 16)] {
+            let x = dense(n_cols * c_in, 1, |v| v);
+            let g = dense(n_rows * c_out, 2, |v| v);
+            let (xf, gf) = (f32s(&x), f32s(&g));
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| weight_grad(&xf, c_in, &gf, c_out, &p).unwrap())
+            };
+            let one = run(1);
+            close32(&one, &grad_reference(&x, c_in, &g, c_out, &p), 1e-2);
+            assert_eq!(one, run(3));
         }
     }
 
