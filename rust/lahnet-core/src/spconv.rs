@@ -223,8 +223,8 @@ fn has_avx512() -> bool {
 
 /// The AVX-512 tile shape for `c_out` f32 output columns where that loop runs.
 #[cfg(target_arch = "x86_64")]
-fn avx512_shape(c_out: usize) -> Option<(usize, usize)> {
-    avx512::shape(c_out).filter(|_| has_avx512())
+fn avx512_vectors(c_out: usize) -> Option<usize> {
+    avx512::vectors(c_out).filter(|_| has_avx512())
 }
 
 /// `s` as f32 when `T` is f32.
@@ -287,14 +287,14 @@ struct Conv<'a, T> {
 impl<T: Real> Conv<'_, T> {
     fn block(&self, r0: usize, out: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
-        if let (Some(shape), Some(x), Some(w), Some(o)) = (
-            avx512_shape(self.c_out),
+        if let (Some(v), Some(x), Some(w), Some(o)) = (
+            avx512_vectors(self.c_out),
             as_f32(self.x),
             as_f32(self.w),
             as_f32_mut(&mut *out),
         ) {
-            // SAFETY: `avx512_shape` checked the CPU; the block's sizes are the caller's.
-            return unsafe { self.block_avx512(shape, x, w, r0, o) };
+            // SAFETY: `avx512_vectors` checked the CPU; the block's sizes are the caller's.
+            return unsafe { self.block_avx512(v, x, w, r0, o) };
         }
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
@@ -304,29 +304,30 @@ impl<T: Real> Conv<'_, T> {
         self.block_any(r0, out)
     }
 
-    /// The f32 direct loop in AVX-512 tiles of `shape` (vectors, pairs), every offset.
+    /// The f32 direct loop in AVX-512 tiles of `v` vectors, every offset.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn block_avx512(
-        &self,
-        shape: (usize, usize),
-        x: &[f32],
-        w: &[f32],
-        r0: usize,
-        out: &mut [f32],
-    ) {
+    unsafe fn block_avx512(&self, v: usize, x: &[f32], w: &[f32], r0: usize, out: &mut [f32]) {
         let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
         let r1 = r0 + out.len() / c_out;
+        let run = match v {
+            1 => avx512::offset::<1, 8>,
+            2 => avx512::offset::<2, 8>,
+            _ => avx512::offset::<4, 4>,
+        };
         for k in 0..p.volume() {
             let (lo, hi) = p.span(k, r0, r1);
             let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
-            let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
-            let run = match shape {
-                (1, _) => avx512::offset::<1, 8>,
-                (2, _) => avx512::offset::<2, 8>,
-                _ => avx512::offset::<4, 4>,
-            };
-            run(x, c_in, wk, c_out, rows, cols, r0, out);
+            run(
+                x,
+                c_in,
+                wk,
+                c_out,
+                &p.rows[lo..hi],
+                &p.cols[lo..hi],
+                r0,
+                out,
+            );
         }
     }
 
@@ -508,7 +509,7 @@ pub fn weight_grad<T: Real>(
     check_sizes(g.len(), c_out, pairs.n_rows, "gradients")?;
     #[cfg(target_arch = "x86_64")]
     if let (Some(_), Some(xf), Some(gf)) = (
-        avx512::grad_shape(c_out)
+        avx512::vectors(c_out)
             .filter(|_| has_avx512() && c_in * c_out <= GRAD_SEG_MAX && pairs.n_rows > GRAD_SEG),
         as_f32(x),
         as_f32(g),
@@ -574,16 +575,16 @@ struct Grad<'a, T> {
 impl<T: Real> Grad<'_, T> {
     fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
-        if let (Some(shape), Some(x), Some(g), Some(o)) = (
-            avx512::grad_shape(self.c_out)
+        if let (Some(v), Some(x), Some(g), Some(o)) = (
+            avx512::vectors(self.c_out)
                 .filter(|_| self.c_in * self.c_out > GRAD_DIRECT_MAX && has_avx512()),
             as_f32(self.x),
             as_f32(self.g),
             as_f32_mut(&mut *gw),
         ) {
-            let run = match shape {
-                (1, _) => avx512::grad_offset::<1, 16>,
-                (2, _) => avx512::grad_offset::<2, 8>,
+            let run = match v {
+                1 => avx512::grad_offset::<1, 16>,
+                2 => avx512::grad_offset::<2, 8>,
                 _ => avx512::grad_offset::<4, 4>,
             };
             // SAFETY: the CPU has AVX-512F (checked); the sizes are the caller's.
@@ -917,7 +918,7 @@ mod tests {
             let p = random_pairs(700, 1300, 27, 11, false);
             let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
             let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
-            assert!(avx512_shape(c_out).is_some());
+            assert!(avx512_vectors(c_out).is_some());
             let fast = conv(&x, c_in, &w, c_out, &p).unwrap();
             let job = Conv {
                 x: &x,

@@ -16,13 +16,14 @@
 
 use std::arch::x86_64::*;
 
-/// The tile shape for `c_out` output columns, or `None` where the portable loop stays:
-/// (vectors per tile, pairs per group).
-pub(super) fn shape(c_out: usize) -> Option<(usize, usize)> {
+/// 16-lane vectors per tile of `c_out` output columns (both kernels), or `None` where the
+/// portable code stays. The convolution groups 8 pairs of 1 or 2 vectors and 4 pairs of 4;
+/// the weight gradient 16, 8 or 4 input channels: 16 accumulators either way.
+pub(super) fn vectors(c_out: usize) -> Option<usize> {
     match c_out {
-        16 => Some((1, 8)),
-        32 => Some((2, 8)),
-        c if c.is_multiple_of(64) => Some((4, 4)),
+        16 => Some(1),
+        32 => Some(2),
+        c if c.is_multiple_of(64) => Some(4),
         _ => None,
     }
 }
@@ -105,17 +106,6 @@ unsafe fn tile<const V: usize, const P: usize>(
 /// Pairs per gathered chunk of the weight gradient: the chunk's input and gradient rows
 /// (64 channels each) stay in a 32 KiB L1 while every tile of `gw` passes over them.
 const GRAD_CHUNK: usize = 64;
-
-/// The weight-gradient tile for `c_out` columns: (vectors per tile, input channels per
-/// tile), 16 accumulators.
-pub(super) fn grad_shape(c_out: usize) -> Option<(usize, usize)> {
-    match c_out {
-        16 => Some((1, 16)),
-        32 => Some((2, 8)),
-        c if c.is_multiple_of(64) => Some((4, 4)),
-        _ => None,
-    }
-}
 
 /// `gw += Σ_q x[cols[q]]ᵀ · g[rows[q]]` over one offset's pairs, `gw` (c_in, c_out):
 /// chunks of pairs gathered, then every `R x 16 V` tile of `gw` in registers over the
