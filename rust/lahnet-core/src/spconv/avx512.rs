@@ -131,8 +131,8 @@ pub(super) unsafe fn grad_offset<const V: usize, const R: usize>(
         for (j, (&i, &o)) in cc.iter().zip(rc).enumerate() {
             let xr = &x[i as usize * c_in..(i as usize + 1) * c_in];
             let gr = &g[o as usize * c_out..(o as usize + 1) * c_out];
-            copy_row(xr, &mut xb[j * c_in..(j + 1) * c_in]);
-            copy_row(gr, &mut gb[j * c_out..(j + 1) * c_out]);
+            xb[j * c_in..(j + 1) * c_in].copy_from_slice(xr);
+            gb[j * c_out..(j + 1) * c_out].copy_from_slice(gr);
         }
         let (xp, gp, m) = (xb.as_ptr(), gb.as_ptr(), cc.len());
         for t in (0..c_out).step_by(16 * V) {
@@ -145,24 +145,6 @@ pub(super) unsafe fn grad_offset<const V: usize, const R: usize>(
                 grad_tile::<V, 1>(xp, c_in, gp.add(t), c_out, m, i, out.add(i * c_out + t));
             }
         }
-    }
-}
-
-/// `dst = src` in 16-lane moves, the tail masked: a row is 32-256 floats, where a call to
-/// `memcpy` per row costs as much as the copy.
-#[inline]
-#[target_feature(enable = "avx512f")]
-unsafe fn copy_row(src: &[f32], dst: &mut [f32]) {
-    debug_assert_eq!(src.len(), dst.len());
-    let (s, d, n) = (src.as_ptr(), dst.as_mut_ptr(), src.len());
-    let mut j = 0;
-    while j + 16 <= n {
-        _mm512_storeu_ps(d.add(j), _mm512_loadu_ps(s.add(j)));
-        j += 16;
-    }
-    if j < n {
-        let m: __mmask16 = (1u16 << (n - j)) - 1;
-        _mm512_mask_storeu_ps(d.add(j), m, _mm512_maskz_loadu_ps(m, s.add(j)));
     }
 }
 
