@@ -8,8 +8,8 @@
 //! cache-resident output rows: a direct FMA loop for narrow layers, a gathered GEMM
 //! (`matrixmultiply`) for wide ones; on CPUs with AVX-512 the f32 direct loop in 512-bit
 //! register tiles for every width it covers (`avx512`). No atomics, no global scatter, no
-//! gathered copy of the cloud. The input gradient is the same kernel on the transposed pairs with the
-//! weights transposed per offset; the weight gradient is a GEMM per offset.
+//! gathered copy of the cloud. The input gradient is the same kernel on the transposed
+//! pairs with the weights transposed per offset; the weight gradient is a GEMM per offset.
 //!
 //! Blocks are fixed in size and each is summed by one task in a fixed order (offsets
 //! ascending, pairs in order), so results do not depend on the number of threads.
@@ -221,7 +221,8 @@ fn has_avx512() -> bool {
     })
 }
 
-/// The AVX-512 tile shape for `c_out` f32 output columns where that loop runs.
+/// Vectors per AVX-512 tile for `c_out` f32 output columns, where those kernels run (the
+/// one check of CPU and width for both kernels).
 #[cfg(target_arch = "x86_64")]
 fn avx512_vectors(c_out: usize) -> Option<usize> {
     avx512::vectors(c_out).filter(|_| has_avx512())
@@ -509,8 +510,7 @@ pub fn weight_grad<T: Real>(
     check_sizes(g.len(), c_out, pairs.n_rows, "gradients")?;
     #[cfg(target_arch = "x86_64")]
     if let (Some(_), Some(xf), Some(gf)) = (
-        avx512::vectors(c_out)
-            .filter(|_| has_avx512() && c_in * c_out <= GRAD_SEG_MAX && pairs.n_rows > GRAD_SEG),
+        avx512_vectors(c_out).filter(|_| c_in * c_out <= GRAD_SEG_MAX && pairs.n_rows > GRAD_SEG),
         as_f32(x),
         as_f32(g),
     ) {
@@ -576,8 +576,7 @@ impl<T: Real> Grad<'_, T> {
     fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
         if let (Some(v), Some(x), Some(g), Some(o)) = (
-            avx512::vectors(self.c_out)
-                .filter(|_| self.c_in * self.c_out > GRAD_DIRECT_MAX && has_avx512()),
+            avx512_vectors(self.c_out).filter(|_| self.c_in * self.c_out > GRAD_DIRECT_MAX),
             as_f32(self.x),
             as_f32(self.g),
             as_f32_mut(&mut *gw),
