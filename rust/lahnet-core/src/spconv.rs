@@ -6,10 +6,11 @@
 //! output rows are cut into fixed blocks; a block finds its pairs of each offset by binary
 //! search (pairs are sorted by row within an offset) and accumulates them into its own
 //! cache-resident output rows: a direct FMA loop for narrow layers, a gathered GEMM
-//! (`matrixmultiply`) for wide ones; on CPUs with AVX-512 the f32 direct loop in 512-bit
-//! register tiles for every width it covers (`avx512`). No atomics, no global scatter, no
-//! gathered copy of the cloud. The input gradient is the same kernel on the transposed
-//! pairs with the weights transposed per offset; the weight gradient is a GEMM per offset.
+//! (`matrixmultiply`) for wide ones; for f32 with AVX-512 or AVX2, the direct loop in
+//! register tiles for every width they cover (`avx512`, `avx2`). No atomics, no global
+//! scatter, no gathered copy of the cloud. The input gradient is the same kernel on the
+//! transposed pairs with the weights transposed per offset; the weight gradient is a GEMM
+//! per offset, or register tiles over gathered chunks of pairs.
 //!
 //! Blocks are fixed in size and each is summed by one task in a fixed order (offsets
 //! ascending, pairs in order), so results do not depend on the number of threads.
@@ -21,17 +22,29 @@ use rayon::prelude::*;
 use std::any::TypeId;
 
 #[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
 mod avx512;
 
 /// Output rows per task.
 const ROW_BLOCK: usize = 512;
-/// Rows per segment of the AVX-512 weight gradient on large levels, and the widest layer
-/// (`c_in * c_out`) it runs for: one partial gradient per segment (27 x 64 x 64 floats,
-/// 442 KiB, stays in L2), 25 segments at 100k voxels.
+/// Rows per segment of the register-tile weight gradient on large levels, and the widest
+/// layer (`c_in * c_out`) it runs for: one partial gradient per segment (27 x 64 x 64
+/// floats, 442 KiB, stays in L2), 25 segments at 100k voxels.
 const GRAD_SEG: usize = 4096;
 const GRAD_SEG_MAX: usize = 64 * 128;
+/// Segments pay from 32 x 32 channels (16 x 16 ran faster without), and from four
+/// segments: with two or three, one thread of two waited for the other's full segment
+/// (a 64 x 64 level of 5107 rows took 6.9 ms in segments and 5.2 ms without, AVX2).
+const GRAD_SEG_MIN: usize = 32 * 32;
+const GRAD_SEG_ROWS: usize = 4 * GRAD_SEG;
 /// Pairs per GEMM of the weight gradient.
 const GRAD_CHUNK: usize = 1024;
+/// Pairs per gathered chunk of the register-tile weight gradients: the chunk's input and
+/// gradient rows (64 channels each) stay in a 32 KiB L1 while every tile of `gw` passes
+/// over them.
+#[cfg(target_arch = "x86_64")]
+const TILE_CHUNK: usize = 64;
 /// Layers of other widths with `c_in * c_out` up to this run the plain FMA loop; wider
 /// ones a GEMM.
 const DIRECT_MAX: usize = 512;
@@ -335,6 +348,22 @@ impl<T: Real> Conv<'_, T> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn block_avx2(&self, r0: usize, out: &mut [T]) {
+        if let (true, Some(x), Some(w), Some(o)) = (
+            self.c_out.is_multiple_of(16),
+            as_f32(self.x),
+            as_f32(self.w),
+            as_f32_mut(&mut *out),
+        ) {
+            let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
+            let r1 = r0 + o.len() / c_out;
+            for k in 0..p.volume() {
+                let (lo, hi) = p.span(k, r0, r1);
+                let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
+                let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
+                avx2::offset::<2, 6>(x, c_in, wk, c_out, rows, cols, r0, o);
+            }
+            return;
+        }
         self.block_any(r0, out)
     }
 
@@ -509,12 +538,13 @@ pub fn weight_grad<T: Real>(
     check_sizes(x.len(), c_in, pairs.n_cols, "features")?;
     check_sizes(g.len(), c_out, pairs.n_rows, "gradients")?;
     #[cfg(target_arch = "x86_64")]
-    if let (Some(_), Some(xf), Some(gf)) = (
-        avx512_vectors(c_out).filter(|_| c_in * c_out <= GRAD_SEG_MAX && pairs.n_rows > GRAD_SEG),
-        as_f32(x),
-        as_f32(g),
-    ) {
-        let gw = weight_grad_segments(xf, c_in, gf, c_out, pairs);
+    if let (Some(run), Some(xf), Some(gf)) = (grad_tiles(c_in, c_out), as_f32(x), as_f32(g)) {
+        let size = c_in * c_out;
+        let gw = if (GRAD_SEG_MIN..=GRAD_SEG_MAX).contains(&size) && pairs.n_rows > GRAD_SEG_ROWS {
+            weight_grad_segments(run, xf, c_in, gf, c_out, pairs)
+        } else {
+            weight_grad_tiles(run, xf, c_in, gf, c_out, pairs)
+        };
         // SAFETY: T is f32 (as_f32 succeeded), so the vector is reinterpreted as itself.
         return Ok(unsafe { std::mem::transmute::<Vec<f32>, Vec<T>>(gw) });
     }
@@ -529,27 +559,119 @@ pub fn weight_grad<T: Real>(
     Ok(out)
 }
 
-/// The f32 weight gradient of a large level under AVX-512, by row segments: per offset
+/// One offset's f32 weight gradient in register tiles (`avx512::grad_offset`,
+/// `avx2::grad_offset`): x, c_in, g, c_out, cols, rows, gw, scratch.
+#[cfg(target_arch = "x86_64")]
+type GradTiles = unsafe fn(&[f32], usize, &[f32], usize, &[u32], &[u32], &mut [f32], &mut Scratch);
+
+/// The register-tile weight gradient for this CPU and width, where one runs: layers wider
+/// than the rank-1 loop's, with whole vectors of output columns.
+#[cfg(target_arch = "x86_64")]
+fn grad_tiles(c_in: usize, c_out: usize) -> Option<GradTiles> {
+    if c_in * c_out <= GRAD_DIRECT_MAX {
+        return None;
+    }
+    if let Some(v) = avx512_vectors(c_out) {
+        return Some(match v {
+            1 => avx512::grad_offset::<1, 16>,
+            2 => avx512::grad_offset::<2, 8>,
+            _ => avx512::grad_offset::<4, 4>,
+        });
+    }
+    if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+        return None;
+    }
+    match avx2::vectors(c_out)? {
+        1 => Some(avx2::grad_offset::<1, 12>),
+        _ => Some(avx2::grad_offset::<2, 6>),
+    }
+}
+
+/// The chunk buffers of the register-tile weight gradients, one per task.
+#[cfg(target_arch = "x86_64")]
+#[derive(Default)]
+struct Scratch {
+    xb: Vec<f32>,
+    gb: Vec<f32>,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Scratch {
+    /// Copies the chunk's input rows `x[cc]` and gradient rows `g[rc]` into the buffers;
+    /// returns their starts.
+    fn gather(
+        &mut self,
+        x: &[f32],
+        c_in: usize,
+        g: &[f32],
+        c_out: usize,
+        cc: &[u32],
+        rc: &[u32],
+    ) -> (*const f32, *const f32) {
+        self.xb.resize(TILE_CHUNK * c_in, 0.0);
+        self.gb.resize(TILE_CHUNK * c_out, 0.0);
+        for (j, (&i, &o)) in cc.iter().zip(rc).enumerate() {
+            let xr = &x[i as usize * c_in..(i as usize + 1) * c_in];
+            let gr = &g[o as usize * c_out..(o as usize + 1) * c_out];
+            self.xb[j * c_in..(j + 1) * c_in].copy_from_slice(xr);
+            self.gb[j * c_out..(j + 1) * c_out].copy_from_slice(gr);
+        }
+        (self.xb.as_ptr(), self.gb.as_ptr())
+    }
+}
+
+/// The f32 weight gradient in register tiles, parallel over offsets.
+#[cfg(target_arch = "x86_64")]
+fn weight_grad_tiles(
+    run: GradTiles,
+    x: &[f32],
+    c_in: usize,
+    g: &[f32],
+    c_out: usize,
+    p: &Pairs,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; p.volume() * c_in * c_out];
+    out.par_chunks_mut(c_in * c_out).enumerate().for_each_init(
+        Scratch::default,
+        |scratch, (k, gw)| {
+            let (s, e) = (p.ptr[k], p.ptr[k + 1]);
+            // SAFETY: `grad_tiles` checked the CPU and width; pairs lie inside x and g.
+            unsafe { run(x, c_in, g, c_out, &p.cols[s..e], &p.rows[s..e], gw, scratch) }
+        },
+    );
+    out
+}
+
+/// The f32 weight gradient of a large level in register tiles, by row segments: per offset
 /// over the whole cloud, the gathers stream every feature and gradient row from L3 once
 /// per offset; per segment of [`GRAD_SEG`] rows, block by block, each block's gradient
 /// rows and their neighbours' features stay in L2 for all offsets. Each segment sums into
 /// its own partial, and the partials are added in segment order, so the result does not
 /// depend on the thread count.
 #[cfg(target_arch = "x86_64")]
-fn weight_grad_segments(x: &[f32], c_in: usize, g: &[f32], c_out: usize, p: &Pairs) -> Vec<f32> {
+fn weight_grad_segments(
+    run: GradTiles,
+    x: &[f32],
+    c_in: usize,
+    g: &[f32],
+    c_out: usize,
+    p: &Pairs,
+) -> Vec<f32> {
     let size = c_in * c_out;
-    let job = Grad { x, c_in, g, c_out };
     let parts: Vec<Vec<f32>> = (0..p.n_rows.div_ceil(GRAD_SEG))
         .into_par_iter()
         .map(|s| {
             let mut part = vec![0.0f32; p.volume() * size];
+            let mut scratch = Scratch::default();
             let end = ((s + 1) * GRAD_SEG).min(p.n_rows);
             for b0 in (s * GRAD_SEG..end).step_by(ROW_BLOCK) {
                 let b1 = (b0 + ROW_BLOCK).min(end);
                 for (k, gw) in part.chunks_exact_mut(size).enumerate() {
                     let (lo, hi) = p.span(k, b0, b1);
                     if lo < hi {
-                        job.offset(&p.cols[lo..hi], &p.rows[lo..hi], gw);
+                        let (cols, rows) = (&p.cols[lo..hi], &p.rows[lo..hi]);
+                        // SAFETY: as in `weight_grad_tiles`.
+                        unsafe { run(x, c_in, g, c_out, cols, rows, gw, &mut scratch) }
                     }
                 }
             }
@@ -574,21 +696,6 @@ struct Grad<'a, T> {
 
 impl<T: Real> Grad<'_, T> {
     fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
-        #[cfg(target_arch = "x86_64")]
-        if let (Some(v), Some(x), Some(g), Some(o)) = (
-            avx512_vectors(self.c_out).filter(|_| self.c_in * self.c_out > GRAD_DIRECT_MAX),
-            as_f32(self.x),
-            as_f32(self.g),
-            as_f32_mut(&mut *gw),
-        ) {
-            let run = match v {
-                1 => avx512::grad_offset::<1, 16>,
-                2 => avx512::grad_offset::<2, 8>,
-                _ => avx512::grad_offset::<4, 4>,
-            };
-            // SAFETY: the CPU has AVX-512F (checked); the sizes are the caller's.
-            return unsafe { run(x, self.c_in, g, self.c_out, cols, rows, o) };
-        }
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
@@ -936,6 +1043,54 @@ mod tests {
     }
 
     #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_tiles_equal_the_plain_loop_bit_for_bit() {
+        if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+            eprintln!("skipped: this CPU has no AVX2 and FMA");
+            return;
+        }
+        // multiples of 16 columns: one to twelve passes, groups of 6 pairs and remainders
+        for &(c_in, c_out) in &[(3, 16), (33, 48), (16, 64), (128, 128), (40, 192)] {
+            let p = random_pairs(700, 1300, 27, 11, false);
+            let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
+            let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
+            let job = Conv {
+                x: &x,
+                c_in,
+                w: &w,
+                c_out,
+                pairs: &p,
+            };
+            let (mut fast, mut plain) = (vec![0.0f32; 1300 * c_out], vec![0.0f32; 1300 * c_out]);
+            let blocks = fast
+                .chunks_mut(ROW_BLOCK * c_out)
+                .zip(plain.chunks_mut(ROW_BLOCK * c_out));
+            for (b, (f, q)) in blocks.enumerate() {
+                let (r0, r1) = (b * ROW_BLOCK, b * ROW_BLOCK + f.len() / c_out);
+                for k in 0..27 {
+                    let (lo, hi) = p.span(k, r0, r1);
+                    let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
+                    // SAFETY: the CPU has AVX2 and FMA (checked); the pairs lie in the block.
+                    unsafe {
+                        avx2::offset::<2, 6>(
+                            &x,
+                            c_in,
+                            wk,
+                            c_out,
+                            &p.rows[lo..hi],
+                            &p.cols[lo..hi],
+                            r0,
+                            f,
+                        )
+                    };
+                }
+                job.direct_dyn(r0, r1, q);
+            }
+            assert!(fast == plain, "{c_in} x {c_out}");
+        }
+    }
+
+    #[test]
     fn unsorted_maps_are_sorted_stably() {
         let a = random_pairs(300, 400, 9, 11, true);
         assert!(a
@@ -982,10 +1137,20 @@ mod tests {
 
     #[test]
     fn single_precision_weight_grad_matches_the_definition() {
-        // f32: (4, 16), (3, 16) the rank-1 loop; (64, 32), (16, 128) the gathered GEMM
-        // (with AVX-512: its register tiles, and (5, 16), (33, 64) their remainders),
-        // against the definition (not the f64 kernel, which shares the code)
-        for &(c_in, c_out) in &[(4, 16), (64, 32), (3, 16), (16, 128), (5, 16), (33, 64)] {
+        // f32: (4, 16), (3, 16) the rank-1 loop; the rest register tiles (AVX-512 or AVX2:
+        // one, two or four vectors, and remainder rows), or the gathered GEMM on other
+        // CPUs, and (9, 12) the GEMM everywhere; against the definition (not the f64
+        // kernel, which shares the code)
+        let shapes = [
+            (4, 16),
+            (64, 32),
+            (3, 16),
+            (16, 128),
+            (5, 16),
+            (33, 64),
+            (13, 8),
+        ];
+        for &(c_in, c_out) in shapes.iter().chain(&[(7, 24), (9, 12), (14, 48)]) {
             let p = random_pairs(300, 700, 27, 21, false);
             let x = dense(300 * c_in, 1, |v| v);
             let g = dense(700 * c_out, 2, |v| v);
@@ -1021,8 +1186,9 @@ mod tests {
 
     #[test]
     fn segmented_weight_grad_matches_the_definition_on_any_thread_count() {
-        // more rows than one segment (AVX-512: partial sums per segment, added in order)
-        let (n_cols, n_rows) = (3000, 2 * GRAD_SEG + 700);
+        // enough rows for segments (register tiles: partial sums per segment, added in
+        // order)
+        let (n_cols, n_rows) = (3000, GRAD_SEG_ROWS + 700);
         let p = random_pairs(n_cols, n_rows, 27, 13, false);
         for &(c_in, c_out) in &[(32, 32), (24, 64), (64, 16)] {
             let x = dense(n_cols * c_in, 1, |v| v);

@@ -7,13 +7,14 @@
 //! accumulators (16 of the 32 registers), each weight vector loaded once for the `P` pairs.
 //! Every output sums its terms as the portable loop does (offsets ascending, input
 //! channels ascending, one fused multiply-add each), so the results are bit for bit the
-//! same. The weight gradient gathers chunks of pairs as the AVX2 path does, then keeps
+//! same. The weight gradient gathers chunks of pairs as the AVX2 tiles do, then keeps
 //! tiles of `gw` in registers over each chunk (its own fixed order: not bit for bit
 //! matrixmultiply's, but independent of the thread count).
 
 // Register tiles are indexed as arrays of vectors: the loops over them stay explicit.
 #![allow(clippy::needless_range_loop)]
 
+use super::Scratch;
 use std::arch::x86_64::*;
 
 /// 16-lane vectors per tile of `c_out` output columns (both kernels), or `None` where the
@@ -103,17 +104,15 @@ unsafe fn tile<const V: usize, const P: usize>(
     }
 }
 
-/// Pairs per gathered chunk of the weight gradient: the chunk's input and gradient rows
-/// (64 channels each) stay in a 32 KiB L1 while every tile of `gw` passes over them.
-const GRAD_CHUNK: usize = 64;
-
 /// `gw += Σ_q x[cols[q]]ᵀ · g[rows[q]]` over one offset's pairs, `gw` (c_in, c_out):
-/// chunks of pairs gathered, then every `R x 16 V` tile of `gw` in registers over the
-/// chunk. Sums in a fixed order (chunks in pair order, pairs in order within a chunk).
+/// chunks of [`super::TILE_CHUNK`] pairs gathered, then every `R x 16 V` tile of `gw` in
+/// registers over the chunk. Sums in a fixed order (chunks in pair order, pairs in order
+/// within a chunk).
 ///
 /// # Safety
 /// The CPU must have AVX-512F; every row and column must lie inside `g` and `x`.
 #[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
 pub(super) unsafe fn grad_offset<const V: usize, const R: usize>(
     x: &[f32],
     c_in: usize,
@@ -122,19 +121,16 @@ pub(super) unsafe fn grad_offset<const V: usize, const R: usize>(
     cols: &[u32],
     rows: &[u32],
     gw: &mut [f32],
+    scratch: &mut Scratch,
 ) {
     debug_assert!(gw.len() == c_in * c_out && c_out.is_multiple_of(16 * V));
-    let mut xb = vec![0.0f32; GRAD_CHUNK * c_in];
-    let mut gb = vec![0.0f32; GRAD_CHUNK * c_out];
     let out = gw.as_mut_ptr();
-    for (cc, rc) in cols.chunks(GRAD_CHUNK).zip(rows.chunks(GRAD_CHUNK)) {
-        for (j, (&i, &o)) in cc.iter().zip(rc).enumerate() {
-            let xr = &x[i as usize * c_in..(i as usize + 1) * c_in];
-            let gr = &g[o as usize * c_out..(o as usize + 1) * c_out];
-            xb[j * c_in..(j + 1) * c_in].copy_from_slice(xr);
-            gb[j * c_out..(j + 1) * c_out].copy_from_slice(gr);
-        }
-        let (xp, gp, m) = (xb.as_ptr(), gb.as_ptr(), cc.len());
+    for (cc, rc) in cols
+        .chunks(super::TILE_CHUNK)
+        .zip(rows.chunks(super::TILE_CHUNK))
+    {
+        let (xp, gp) = scratch.gather(x, c_in, g, c_out, cc, rc);
+        let m = cc.len();
         for t in (0..c_out).step_by(16 * V) {
             let mut i = 0;
             while i + R <= c_in {
