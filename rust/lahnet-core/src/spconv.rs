@@ -803,6 +803,32 @@ pub fn occupancy_conv<T: Real>(bits: &[u64], words: usize, w: &[T], c: usize) ->
     out.par_chunks_mut(OCC_BLOCK * c)
         .zip(bits.par_chunks(OCC_BLOCK * words))
         .for_each(|(o, b)| {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                return unsafe { occ_block_avx2(o, b, words, w, c) };
+            }
+            occ_block(o, b, words, w, c)
+        });
+    Ok(out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn occ_block_avx2<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T], c: usize) {
+    occ_block(o, b, words, w, c)
+}
+
+/// One block of [`occupancy_conv`]: the usual widths with the row's sums in registers.
+/// (Plain loops over the set bits: a closure would not inherit the caller's AVX2 target
+/// and was called per bit, 2-3x slower.)
+#[inline(always)]
+fn occ_block<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T], c: usize) {
+    match c {
+        16 => occ_rows::<T, 16>(o, b, words, w),
+        32 => occ_rows::<T, 32>(o, b, words, w),
+        64 => occ_rows::<T, 64>(o, b, words, w),
+        _ => {
             for (row, vb) in o.chunks_exact_mut(c).zip(b.chunks_exact(words)) {
                 for (wi, &word) in vb.iter().enumerate() {
                     let mut m = word;
@@ -815,8 +841,29 @@ pub fn occupancy_conv<T: Real>(bits: &[u64], words: usize, w: &[T], c: usize) ->
                     }
                 }
             }
-        });
-    Ok(out)
+        }
+    }
+}
+
+/// Rows of `C` channels: each output row summed in a local array (in registers under
+/// AVX2), offsets ascending, as the general loop does, so the sums are the same.
+#[inline(always)]
+fn occ_rows<T: Real, const C: usize>(o: &mut [T], b: &[u64], words: usize, w: &[T]) {
+    for (row, vb) in o.chunks_exact_mut(C).zip(b.chunks_exact(words)) {
+        let mut acc = [T::ZERO; C];
+        for (wi, &word) in vb.iter().enumerate() {
+            let mut m = word;
+            while m != 0 {
+                let k = wi * 64 + m.trailing_zeros() as usize;
+                m &= m - 1;
+                let wk: &[T; C] = w[k * C..][..C].try_into().expect("C");
+                for i in 0..C {
+                    acc[i] += wk[i];
+                }
+            }
+        }
+        row.copy_from_slice(&acc);
+    }
 }
 
 /// The gradient of [`occupancy_conv`] with respect to its (channel-summed) weight:
@@ -841,18 +888,13 @@ pub fn occupancy_grad<T: Real>(
         .zip(bits.par_chunks(OCC_BLOCK * words))
         .map(|(gb, b)| {
             let mut acc = vec![T::ZERO; volume * c];
-            for (row, vb) in gb.chunks_exact(c).zip(b.chunks_exact(words)) {
-                for (wi, &word) in vb.iter().enumerate() {
-                    let mut m = word;
-                    while m != 0 {
-                        let k = wi * 64 + m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        for (a, v) in acc[k * c..(k + 1) * c].iter_mut().zip(row) {
-                            *a += *v;
-                        }
-                    }
-                }
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                unsafe { occ_grad_block_avx2(&mut acc, gb, b, words, c) };
+                return acc;
             }
+            occ_grad_block(&mut acc, gb, b, words, c);
             acc
         })
         .collect();
@@ -863,6 +905,30 @@ pub fn occupancy_grad<T: Real>(
         }
     }
     Ok(out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn occ_grad_block_avx2<T: Real>(acc: &mut [T], g: &[T], b: &[u64], words: usize, c: usize) {
+    occ_grad_block(acc, g, b, words, c)
+}
+
+/// One block of [`occupancy_grad`]: every voxel's gradient row added to the partial sums
+/// of its set offsets.
+#[inline(always)]
+fn occ_grad_block<T: Real>(acc: &mut [T], g: &[T], b: &[u64], words: usize, c: usize) {
+    for (row, vb) in g.chunks_exact(c).zip(b.chunks_exact(words)) {
+        for (wi, &word) in vb.iter().enumerate() {
+            let mut m = word;
+            while m != 0 {
+                let k = wi * 64 + m.trailing_zeros() as usize;
+                m &= m - 1;
+                for (a, v) in acc[k * c..(k + 1) * c].iter_mut().zip(row) {
+                    *a += *v;
+                }
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -1209,7 +1275,14 @@ mod tests {
 
     #[test]
     fn occupancy_conv_and_grad_match_the_definition() {
-        let (n, vol, c): (usize, usize, usize) = (3000, 343, 16);
+        // 16 / 32 / 64 channels: rows summed in registers; 5: the general loop
+        for c in [16, 32, 64, 5] {
+            occupancy_matches_the_definition(c);
+        }
+    }
+
+    fn occupancy_matches_the_definition(c: usize) {
+        let (n, vol): (usize, usize) = (3000, 343);
         let words = vol.div_ceil(64);
         let mut rng = SplitMix64::new(4);
         let mut bits = vec![0u64; n * words];
