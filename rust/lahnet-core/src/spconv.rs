@@ -22,6 +22,9 @@ use rayon::prelude::*;
 use std::any::TypeId;
 
 #[cfg(target_arch = "x86_64")]
+#[macro_use]
+mod tiles;
+#[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
@@ -540,10 +543,16 @@ pub fn weight_grad<T: Real>(
     #[cfg(target_arch = "x86_64")]
     if let (Some(run), Some(xf), Some(gf)) = (grad_tiles(c_in, c_out), as_f32(x), as_f32(g)) {
         let size = c_in * c_out;
+        let job = Grad {
+            x: xf,
+            c_in,
+            g: gf,
+            c_out,
+        };
         let gw = if (GRAD_SEG_MIN..=GRAD_SEG_MAX).contains(&size) && pairs.n_rows > GRAD_SEG_ROWS {
-            weight_grad_segments(run, xf, c_in, gf, c_out, pairs)
+            job.segments(run, pairs)
         } else {
-            weight_grad_tiles(run, xf, c_in, gf, c_out, pairs)
+            job.tiles(run, pairs)
         };
         // SAFETY: T is f32 (as_f32 succeeded), so the vector is reinterpreted as itself.
         return Ok(unsafe { std::mem::transmute::<Vec<f32>, Vec<T>>(gw) });
@@ -620,71 +629,60 @@ impl Scratch {
     }
 }
 
-/// The f32 weight gradient in register tiles, parallel over offsets.
 #[cfg(target_arch = "x86_64")]
-fn weight_grad_tiles(
-    run: GradTiles,
-    x: &[f32],
-    c_in: usize,
-    g: &[f32],
-    c_out: usize,
-    p: &Pairs,
-) -> Vec<f32> {
-    let mut out = vec![0.0f32; p.volume() * c_in * c_out];
-    out.par_chunks_mut(c_in * c_out).enumerate().for_each_init(
-        Scratch::default,
-        |scratch, (k, gw)| {
-            let (s, e) = (p.ptr[k], p.ptr[k + 1]);
-            // SAFETY: `grad_tiles` checked the CPU and width; pairs lie inside x and g.
-            unsafe { run(x, c_in, g, c_out, &p.cols[s..e], &p.rows[s..e], gw, scratch) }
-        },
-    );
-    out
-}
+impl Grad<'_, f32> {
+    /// The weight gradient in register tiles, parallel over offsets.
+    fn tiles(&self, run: GradTiles, p: &Pairs) -> Vec<f32> {
+        let (x, c_in, g, c_out) = (self.x, self.c_in, self.g, self.c_out);
+        let mut out = vec![0.0f32; p.volume() * c_in * c_out];
+        out.par_chunks_mut(c_in * c_out).enumerate().for_each_init(
+            Scratch::default,
+            |scratch, (k, gw)| {
+                let (s, e) = (p.ptr[k], p.ptr[k + 1]);
+                // SAFETY: `grad_tiles` checked the CPU and width; pairs lie inside x and g.
+                unsafe { run(x, c_in, g, c_out, &p.cols[s..e], &p.rows[s..e], gw, scratch) }
+            },
+        );
+        out
+    }
 
-/// The f32 weight gradient of a large level in register tiles, by row segments: per offset
-/// over the whole cloud, the gathers stream every feature and gradient row from L3 once
-/// per offset; per segment of [`GRAD_SEG`] rows, block by block, each block's gradient
-/// rows and their neighbours' features stay in L2 for all offsets. Each segment sums into
-/// its own partial, and the partials are added in segment order, so the result does not
-/// depend on the thread count.
-#[cfg(target_arch = "x86_64")]
-fn weight_grad_segments(
-    run: GradTiles,
-    x: &[f32],
-    c_in: usize,
-    g: &[f32],
-    c_out: usize,
-    p: &Pairs,
-) -> Vec<f32> {
-    let size = c_in * c_out;
-    let parts: Vec<Vec<f32>> = (0..p.n_rows.div_ceil(GRAD_SEG))
-        .into_par_iter()
-        .map(|s| {
-            let mut part = vec![0.0f32; p.volume() * size];
-            let mut scratch = Scratch::default();
-            let end = ((s + 1) * GRAD_SEG).min(p.n_rows);
-            for b0 in (s * GRAD_SEG..end).step_by(ROW_BLOCK) {
-                let b1 = (b0 + ROW_BLOCK).min(end);
-                for (k, gw) in part.chunks_exact_mut(size).enumerate() {
-                    let (lo, hi) = p.span(k, b0, b1);
-                    if lo < hi {
-                        let (cols, rows) = (&p.cols[lo..hi], &p.rows[lo..hi]);
-                        // SAFETY: as in `weight_grad_tiles`.
-                        unsafe { run(x, c_in, g, c_out, cols, rows, gw, &mut scratch) }
+    /// The weight gradient of a large level in register tiles, by row segments: per
+    /// offset over the whole cloud, the gathers stream every feature and gradient row
+    /// from L3 once per offset; per segment of [`GRAD_SEG`] rows, block by block, each
+    /// block's gradient rows and their neighbours' features stay in L2 for all offsets.
+    /// Each segment sums into its own partial, and the partials are added in segment
+    /// order, so the result does not depend on the thread count.
+    fn segments(&self, run: GradTiles, p: &Pairs) -> Vec<f32> {
+        let (x, c_in, g, c_out) = (self.x, self.c_in, self.g, self.c_out);
+        let size = c_in * c_out;
+        let parts: Vec<Vec<f32>> = (0..p.n_rows.div_ceil(GRAD_SEG))
+            .into_par_iter()
+            .map(|s| {
+                let mut part = vec![0.0f32; p.volume() * size];
+                let mut scratch = Scratch::default();
+                let end = ((s + 1) * GRAD_SEG).min(p.n_rows);
+                for b0 in (s * GRAD_SEG..end).step_by(ROW_BLOCK) {
+                    let b1 = (b0 + ROW_BLOCK).min(end);
+                    for (k, gw) in part.chunks_exact_mut(size).enumerate() {
+                        let (lo, hi) = p.span(k, b0, b1);
+                        if lo < hi {
+                            let (cols, rows) = (&p.cols[lo..hi], &p.rows[lo..hi]);
+                            // SAFETY: as in `tiles`.
+                            unsafe { run(x, c_in, g, c_out, cols, rows, gw, &mut scratch) }
+                        }
                     }
                 }
+                part
+            })
+            .collect();
+        let mut out = vec![0.0f32; p.volume() * size];
+        for part in parts {
+            for (o, v) in out.iter_mut().zip(part) {
+                *o += v;
             }
-            part
-        })
-        .collect();
-    let mut out = vec![0.0f32; p.volume() * size];
-    for part in parts {
-        for (o, v) in out.iter_mut().zip(part) {
-            *o += v;
         }
+        out
     }
-    out
 }
 
 struct Grad<'a, T> {
@@ -820,8 +818,8 @@ unsafe fn occ_block_avx2<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T],
 }
 
 /// One block of [`occupancy_conv`]: the usual widths with the row's sums in registers.
-/// (Plain loops over the set bits: a closure would not inherit the caller's AVX2 target
-/// and was called per bit, 2-3x slower.)
+/// (The set bits come from an iterator: the loop bodies stay in the AVX2 caller. Passed
+/// as a closure to a visiting function, the body was called per bit, 2-3x slower.)
 #[inline(always)]
 fn occ_block<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T], c: usize) {
     match c {
@@ -830,14 +828,9 @@ fn occ_block<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T], c: usize) {
         64 => occ_rows::<T, 64>(o, b, words, w),
         _ => {
             for (row, vb) in o.chunks_exact_mut(c).zip(b.chunks_exact(words)) {
-                for (wi, &word) in vb.iter().enumerate() {
-                    let mut m = word;
-                    while m != 0 {
-                        let k = wi * 64 + m.trailing_zeros() as usize;
-                        m &= m - 1;
-                        for (acc, v) in row.iter_mut().zip(&w[k * c..(k + 1) * c]) {
-                            *acc += *v;
-                        }
+                for k in set_bits(vb) {
+                    for (acc, v) in row.iter_mut().zip(&w[k * c..(k + 1) * c]) {
+                        *acc += *v;
                     }
                 }
             }
@@ -851,15 +844,10 @@ fn occ_block<T: Real>(o: &mut [T], b: &[u64], words: usize, w: &[T], c: usize) {
 fn occ_rows<T: Real, const C: usize>(o: &mut [T], b: &[u64], words: usize, w: &[T]) {
     for (row, vb) in o.chunks_exact_mut(C).zip(b.chunks_exact(words)) {
         let mut acc = [T::ZERO; C];
-        for (wi, &word) in vb.iter().enumerate() {
-            let mut m = word;
-            while m != 0 {
-                let k = wi * 64 + m.trailing_zeros() as usize;
-                m &= m - 1;
-                let wk: &[T; C] = w[k * C..][..C].try_into().expect("C");
-                for i in 0..C {
-                    acc[i] += wk[i];
-                }
+        for k in set_bits(vb) {
+            let wk: &[T; C] = w[k * C..][..C].try_into().expect("C");
+            for i in 0..C {
+                acc[i] += wk[i];
             }
         }
         row.copy_from_slice(&acc);
@@ -907,6 +895,37 @@ pub fn occupancy_grad<T: Real>(
     Ok(out)
 }
 
+/// The set bits of a voxel's mask words, ascending.
+#[inline(always)]
+fn set_bits(words: &[u64]) -> SetBits<'_> {
+    SetBits {
+        words,
+        at: 0,
+        word: words.first().copied().unwrap_or(0),
+    }
+}
+
+struct SetBits<'a> {
+    words: &'a [u64],
+    at: usize,
+    word: u64,
+}
+
+impl Iterator for SetBits<'_> {
+    type Item = usize;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<usize> {
+        while self.word == 0 {
+            self.at += 1;
+            self.word = *self.words.get(self.at)?;
+        }
+        let k = self.at * 64 + self.word.trailing_zeros() as usize;
+        self.word &= self.word - 1;
+        Some(k)
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn occ_grad_block_avx2<T: Real>(acc: &mut [T], g: &[T], b: &[u64], words: usize, c: usize) {
@@ -918,14 +937,9 @@ unsafe fn occ_grad_block_avx2<T: Real>(acc: &mut [T], g: &[T], b: &[u64], words:
 #[inline(always)]
 fn occ_grad_block<T: Real>(acc: &mut [T], g: &[T], b: &[u64], words: usize, c: usize) {
     for (row, vb) in g.chunks_exact(c).zip(b.chunks_exact(words)) {
-        for (wi, &word) in vb.iter().enumerate() {
-            let mut m = word;
-            while m != 0 {
-                let k = wi * 64 + m.trailing_zeros() as usize;
-                m &= m - 1;
-                for (a, v) in acc[k * c..(k + 1) * c].iter_mut().zip(row) {
-                    *a += *v;
-                }
+        for k in set_bits(vb) {
+            for (a, v) in acc[k * c..(k + 1) * c].iter_mut().zip(row) {
+                *a += *v;
             }
         }
     }
@@ -1087,24 +1101,13 @@ mod tests {
         // 16 / 32 / multiples of 64 columns: one to four vectors per tile, groups of 8 or 4
         // pairs and their remainders; odd input widths.
         for &(c_in, c_out) in &[(3, 16), (16, 32), (33, 32), (64, 64), (40, 128), (7, 192)] {
-            let p = random_pairs(700, 1300, 27, 11, false);
-            let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
-            let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
+            let (p, x, w) = tile_case(c_in, c_out);
             assert!(avx512_vectors(c_out).is_some());
             let fast = conv(&x, c_in, &w, c_out, &p).unwrap();
-            let job = Conv {
-                x: &x,
-                c_in,
-                w: &w,
-                c_out,
-                pairs: &p,
-            };
-            let mut plain = vec![0.0f32; 1300 * c_out];
-            for (b, chunk) in plain.chunks_mut(ROW_BLOCK * c_out).enumerate() {
-                let r0 = b * ROW_BLOCK;
-                job.direct_dyn(r0, r0 + chunk.len() / c_out, chunk);
-            }
-            assert!(fast == plain, "{c_in} x {c_out}");
+            assert!(
+                fast == plain_loop(&x, c_in, &w, c_out, &p),
+                "{c_in} x {c_out}"
+            );
         }
     }
 
@@ -1117,43 +1120,50 @@ mod tests {
         }
         // multiples of 16 columns: one to twelve passes, groups of 6 pairs and remainders
         for &(c_in, c_out) in &[(3, 16), (33, 48), (16, 64), (128, 128), (40, 192)] {
-            let p = random_pairs(700, 1300, 27, 11, false);
-            let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
-            let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
-            let job = Conv {
-                x: &x,
-                c_in,
-                w: &w,
-                c_out,
-                pairs: &p,
-            };
-            let (mut fast, mut plain) = (vec![0.0f32; 1300 * c_out], vec![0.0f32; 1300 * c_out]);
-            let blocks = fast
-                .chunks_mut(ROW_BLOCK * c_out)
-                .zip(plain.chunks_mut(ROW_BLOCK * c_out));
-            for (b, (f, q)) in blocks.enumerate() {
+            let (p, x, w) = tile_case(c_in, c_out);
+            let mut fast = vec![0.0f32; p.n_rows * c_out];
+            for (b, f) in fast.chunks_mut(ROW_BLOCK * c_out).enumerate() {
                 let (r0, r1) = (b * ROW_BLOCK, b * ROW_BLOCK + f.len() / c_out);
-                for k in 0..27 {
+                for k in 0..p.volume() {
                     let (lo, hi) = p.span(k, r0, r1);
                     let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
+                    let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
                     // SAFETY: the CPU has AVX2 and FMA (checked); the pairs lie in the block.
-                    unsafe {
-                        avx2::offset::<2, 6>(
-                            &x,
-                            c_in,
-                            wk,
-                            c_out,
-                            &p.rows[lo..hi],
-                            &p.cols[lo..hi],
-                            r0,
-                            f,
-                        )
-                    };
+                    unsafe { avx2::offset::<2, 6>(&x, c_in, wk, c_out, rows, cols, r0, f) };
                 }
-                job.direct_dyn(r0, r1, q);
             }
-            assert!(fast == plain, "{c_in} x {c_out}");
+            assert!(
+                fast == plain_loop(&x, c_in, &w, c_out, &p),
+                "{c_in} x {c_out}"
+            );
         }
+    }
+
+    /// A map of 1300 rows on 700 columns, 27 offsets, with f32 features and weights.
+    #[cfg(target_arch = "x86_64")]
+    fn tile_case(c_in: usize, c_out: usize) -> (Pairs, Vec<f32>, Vec<f32>) {
+        let p = random_pairs(700, 1300, 27, 11, false);
+        let x: Vec<f32> = dense(700 * c_in, 3, |v| v as f32);
+        let w: Vec<f32> = dense(27 * c_in * c_out, 4, |v| v as f32);
+        (p, x, w)
+    }
+
+    /// The convolution by the plain one-pair loop, block by block.
+    #[cfg(target_arch = "x86_64")]
+    fn plain_loop(x: &[f32], c_in: usize, w: &[f32], c_out: usize, p: &Pairs) -> Vec<f32> {
+        let job = Conv {
+            x,
+            c_in,
+            w,
+            c_out,
+            pairs: p,
+        };
+        let mut plain = vec![0.0f32; p.n_rows * c_out];
+        for (b, chunk) in plain.chunks_mut(ROW_BLOCK * c_out).enumerate() {
+            let r0 = b * ROW_BLOCK;
+            job.direct_dyn(r0, r0 + chunk.len() / c_out, chunk);
+        }
+        plain
     }
 
     #[test]
