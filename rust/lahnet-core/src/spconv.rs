@@ -237,6 +237,12 @@ fn has_avx512() -> bool {
     })
 }
 
+/// AVX2 and FMA on this CPU (the AVX2 kernels need both).
+#[cfg(target_arch = "x86_64")]
+fn has_avx2_fma() -> bool {
+    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+}
+
 /// Vectors per AVX-512 tile for `c_out` f32 output columns, where those kernels run (the
 /// one check of CPU and width for both kernels).
 #[cfg(target_arch = "x86_64")]
@@ -314,7 +320,7 @@ impl<T: Real> Conv<'_, T> {
             return unsafe { self.block_avx512(v, x, w, r0, o) };
         }
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        if has_avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             return unsafe { self.block_avx2(r0, out) };
         }
@@ -325,13 +331,37 @@ impl<T: Real> Conv<'_, T> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn block_avx512(&self, v: usize, x: &[f32], w: &[f32], r0: usize, out: &mut [f32]) {
-        let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
-        let r1 = r0 + out.len() / c_out;
-        let run = match v {
+        let run: TileOffset = match v {
             1 => avx512::offset::<1, 8>,
             2 => avx512::offset::<2, 8>,
             _ => avx512::offset::<4, 4>,
         };
+        self.tiled(run, x, w, r0, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn block_avx2(&self, r0: usize, out: &mut [T]) {
+        if let (true, Some(x), Some(w), Some(o)) = (
+            self.c_out.is_multiple_of(16),
+            as_f32(self.x),
+            as_f32(self.w),
+            as_f32_mut(&mut *out),
+        ) {
+            return self.tiled(avx2::offset::<2, 6>, x, w, r0, o);
+        }
+        self.block_any(r0, out)
+    }
+
+    /// The block's rows `r0..` of `out` by a register-tile kernel, offset by offset.
+    ///
+    /// # Safety
+    /// The CPU must have the features `run` was compiled for, and `c_out` must be a
+    /// multiple of its tile width.
+    #[cfg(target_arch = "x86_64")]
+    unsafe fn tiled(&self, run: TileOffset, x: &[f32], w: &[f32], r0: usize, out: &mut [f32]) {
+        let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
+        let r1 = r0 + out.len() / c_out;
         for k in 0..p.volume() {
             let (lo, hi) = p.span(k, r0, r1);
             let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
@@ -346,28 +376,6 @@ impl<T: Real> Conv<'_, T> {
                 out,
             );
         }
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn block_avx2(&self, r0: usize, out: &mut [T]) {
-        if let (true, Some(x), Some(w), Some(o)) = (
-            self.c_out.is_multiple_of(16),
-            as_f32(self.x),
-            as_f32(self.w),
-            as_f32_mut(&mut *out),
-        ) {
-            let (c_in, c_out, p) = (self.c_in, self.c_out, self.pairs);
-            let r1 = r0 + o.len() / c_out;
-            for k in 0..p.volume() {
-                let (lo, hi) = p.span(k, r0, r1);
-                let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
-                let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
-                avx2::offset::<2, 6>(x, c_in, wk, c_out, rows, cols, r0, o);
-            }
-            return;
-        }
-        self.block_any(r0, out)
     }
 
     #[inline(always)]
@@ -568,6 +576,11 @@ pub fn weight_grad<T: Real>(
     Ok(out)
 }
 
+/// One offset's f32 convolution in register tiles (`avx512::offset`, `avx2::offset`): x,
+/// c_in, wk, c_out, rows, cols, r0, out.
+#[cfg(target_arch = "x86_64")]
+type TileOffset = unsafe fn(&[f32], usize, &[f32], usize, &[u32], &[u32], usize, &mut [f32]);
+
 /// One offset's f32 weight gradient in register tiles (`avx512::grad_offset`,
 /// `avx2::grad_offset`): x, c_in, g, c_out, cols, rows, gw, scratch.
 #[cfg(target_arch = "x86_64")]
@@ -587,7 +600,7 @@ fn grad_tiles(c_in: usize, c_out: usize) -> Option<GradTiles> {
             _ => avx512::grad_offset::<4, 4>,
         });
     }
-    if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+    if !has_avx2_fma() {
         return None;
     }
     match avx2::vectors(c_out)? {
@@ -695,7 +708,7 @@ struct Grad<'a, T> {
 impl<T: Real> Grad<'_, T> {
     fn offset(&self, cols: &[u32], rows: &[u32], gw: &mut [T]) {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        if has_avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             return unsafe { self.offset_avx2(cols, rows, gw) };
         }
@@ -1114,23 +1127,24 @@ mod tests {
     #[test]
     #[cfg(target_arch = "x86_64")]
     fn avx2_tiles_equal_the_plain_loop_bit_for_bit() {
-        if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+        if !has_avx2_fma() {
             eprintln!("skipped: this CPU has no AVX2 and FMA");
             return;
         }
         // multiples of 16 columns: one to twelve passes, groups of 6 pairs and remainders
         for &(c_in, c_out) in &[(3, 16), (33, 48), (16, 64), (128, 128), (40, 192)] {
             let (p, x, w) = tile_case(c_in, c_out);
+            let job = Conv {
+                x: &x,
+                c_in,
+                w: &w,
+                c_out,
+                pairs: &p,
+            };
             let mut fast = vec![0.0f32; p.n_rows * c_out];
             for (b, f) in fast.chunks_mut(ROW_BLOCK * c_out).enumerate() {
-                let (r0, r1) = (b * ROW_BLOCK, b * ROW_BLOCK + f.len() / c_out);
-                for k in 0..p.volume() {
-                    let (lo, hi) = p.span(k, r0, r1);
-                    let wk = &w[k * c_in * c_out..(k + 1) * c_in * c_out];
-                    let (rows, cols) = (&p.rows[lo..hi], &p.cols[lo..hi]);
-                    // SAFETY: the CPU has AVX2 and FMA (checked); the pairs lie in the block.
-                    unsafe { avx2::offset::<2, 6>(&x, c_in, wk, c_out, rows, cols, r0, f) };
-                }
+                // SAFETY: the CPU has AVX2 and FMA (checked); c_out is a multiple of 16.
+                unsafe { job.tiled(avx2::offset::<2, 6>, &x, &w, b * ROW_BLOCK, f) };
             }
             assert!(
                 fast == plain_loop(&x, c_in, &w, c_out, &p),
