@@ -14,6 +14,7 @@
 //! Pairs are grouped by offset (CSR), and within an offset ordered by output voxel, so the
 //! maps are the same whatever the thread count.
 
+pub use crate::columns::Columns;
 use crate::error::{invalid, Result};
 use rayon::prelude::*;
 
@@ -21,7 +22,7 @@ pub type Coord = [i32; 3];
 
 /// Largest kernel side accepted (a 15³ kernel already has 3375 offsets).
 pub const MAX_KERNEL: usize = 15;
-const EMPTY: u32 = u32::MAX;
+const EMPTY: u32 = crate::columns::NONE;
 const CHUNK: usize = 1024;
 /// Coordinates are kept within ±2^29 so `2c + d` never overflows `i32`.
 pub const COORD_RANGE: i32 = 1 << 29;
@@ -210,6 +211,79 @@ pub(crate) fn split_ranges<'a, T>(buf: &'a mut [T], ptr: &[usize]) -> Vec<&'a mu
     parts
 }
 
+/// The map of a neighbour table: row `rank[j]` of `table` (`k³` entries) holds, per
+/// offset, the input that output `j` reads, or `EMPTY`. Counted per chunk of outputs, then
+/// each chunk writes its pairs straight into its place in every offset's range.
+fn from_table(n_in: usize, kernel_size: usize, table: &[u32], rank: &[u32]) -> KernelMap {
+    let k = kernel_size.pow(3);
+    let n_out = rank.len();
+    let row = |j: usize| {
+        let s = rank[j] as usize * k;
+        &table[s..s + k]
+    };
+    let rows = |ci: usize| ci * CHUNK..((ci + 1) * CHUNK).min(n_out);
+    let chunks = n_out.div_ceil(CHUNK);
+    let counts: Vec<Vec<usize>> = (0..chunks)
+        .into_par_iter()
+        .map(|ci| {
+            let mut c = vec![0usize; k];
+            for j in rows(ci) {
+                for (n, &i) in c.iter_mut().zip(row(j)) {
+                    *n += usize::from(i != EMPTY);
+                }
+            }
+            c
+        })
+        .collect();
+    // Offset-major bounds: offset `o`, then chunk `ci` within it.
+    let mut ptr = Vec::with_capacity(k + 1);
+    let mut bounds = Vec::with_capacity(k * chunks + 1);
+    let mut at = 0;
+    for o in 0..k {
+        ptr.push(at);
+        for c in &counts {
+            bounds.push(at);
+            at += c[o];
+        }
+    }
+    ptr.push(at);
+    bounds.push(at);
+    let mut input = vec![0u32; at];
+    let mut output = vec![0u32; at];
+    let mut parts: Vec<Vec<(&mut [u32], &mut [u32])>> =
+        (0..chunks).map(|_| Vec::with_capacity(k)).collect();
+    let pieces = split_ranges(&mut input, &bounds)
+        .into_iter()
+        .zip(split_ranges(&mut output, &bounds));
+    for (p, piece) in pieces.enumerate() {
+        parts[p % chunks].push(piece);
+    }
+    parts
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(ci, mut slots)| {
+            let mut at = vec![0usize; k];
+            for j in rows(ci) {
+                for (o, &i) in row(j).iter().enumerate() {
+                    if i != EMPTY {
+                        let (ins, outs) = &mut slots[o];
+                        ins[at[o]] = i;
+                        outs[at[o]] = j as u32;
+                        at[o] += 1;
+                    }
+                }
+            }
+        });
+    KernelMap {
+        kernel_size,
+        input,
+        output,
+        ptr,
+        n_in,
+        n_out,
+    }
+}
+
 /// A stride-1 ("submanifold") convolution of odd `kernel_size` on one voxel set.
 pub fn submanifold(coords: &[Coord], table: &CoordTable, kernel_size: usize) -> Result<KernelMap> {
     let offsets = kernel_offsets(kernel_size)?;
@@ -248,94 +322,32 @@ pub fn occupancy_words(kernel_size: usize) -> usize {
 /// The neighbourhood occupancy of every voxel: bit `k` of voxel `v` (word `k / 64`) is set
 /// when `coords[v] + offset_k` is a voxel, offsets in weight-slot order. This is all a
 /// convolution of a constant input needs (FCGF's first layer: `Σ_k occupied W[k]`), in
-/// `⌈K/64⌉` words per voxel instead of one index pair per neighbour.
-///
-/// Built column-wise: voxels sorted by `(x, y, z)`; each `(x, y)` column looks up its `k²`
-/// neighbouring columns once and sweeps each with a forward-only pointer, reading the
-/// `dz` runs off in order (`dz` is the fastest-varying offset, so a column fills
-/// consecutive bits): no per-voxel hash probe at all, instead of `k³` per voxel.
+/// `⌈K/64⌉` words per voxel instead of one index pair per neighbour. Built by a column
+/// sweep ([`Columns::occupancy`]), with no hash probe.
 pub fn occupancy(coords: &[Coord], kernel_size: usize) -> Result<Vec<u64>> {
     kernel_offsets(kernel_size)?; // checks the size
-    let n = coords.len();
-    if n >= EMPTY as usize {
-        return invalid(format!("too many voxels: {n}"));
-    }
-    if let Some(c) = coords
-        .iter()
-        .find(|c| c.iter().any(|x| x.abs() >= COORD_RANGE))
-    {
-        return invalid(format!(
-            "voxel coordinates must lie within ±2^29, got {c:?}"
-        ));
-    }
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    order.par_sort_unstable_by_key(|&i| coords[i as usize]);
-    if let Some(w) = order
-        .windows(2)
-        .find(|w| coords[w[0] as usize] == coords[w[1] as usize])
-    {
-        return invalid(format!(
-            "voxel coordinates must be unique: rows {} and {} are both {:?}",
-            w[0], w[1], coords[w[0] as usize]
-        ));
-    }
-    let zs: Vec<i32> = order.iter().map(|&i| coords[i as usize][2]).collect();
-    // Columns: (x, y) -> start in the sorted order; a column ends where the next starts.
-    let mut starts: Vec<usize> = Vec::new();
-    let mut heads: Vec<Coord> = Vec::new();
-    for (s, &i) in order.iter().enumerate() {
-        let c = coords[i as usize];
-        if heads.last().is_none_or(|h| h[0] != c[0] || h[1] != c[1]) {
-            heads.push([c[0], c[1], 0]);
-            starts.push(s);
-        }
-    }
-    starts.push(n);
-    let columns = CoordTable::new(&heads)?;
-    let k = kernel_size;
-    let r = (k / 2) as i32;
-    let words = occupancy_words(k);
-    // Bits in sorted order, one slice per column; every column sweeps each neighbouring
-    // column once with a pointer that only moves forward (both runs ascend in z).
-    let mut sorted_bits = vec![0u64; n * words];
-    let bounds: Vec<usize> = starts.iter().map(|&s| s * words).collect();
-    let mut slices = split_ranges(&mut sorted_bits, &bounds);
-    slices.par_iter_mut().enumerate().for_each(|(ci, out)| {
-        let head = heads[ci];
-        let run = &zs[starts[ci]..starts[ci + 1]];
-        for dx in -r..=r {
-            for dy in -r..=r {
-                let Some(nc) = columns.get(&[head[0] + dx, head[1] + dy, 0]) else {
-                    continue;
-                };
-                let other = &zs[starts[nc as usize]..starts[nc as usize + 1]];
-                let base = (((dx + r) as usize * k) + (dy + r) as usize) * k;
-                let mut lo = 0;
-                for (q, &z) in run.iter().enumerate() {
-                    while lo < other.len() && other[lo] < z - r {
-                        lo += 1;
-                    }
-                    let b = &mut out[q * words..(q + 1) * words];
-                    for &oz in other[lo..].iter().take_while(|&&oz| oz <= z + r) {
-                        let slot = base + (oz - z + r) as usize;
-                        b[slot / 64] |= 1 << (slot % 64);
-                    }
-                }
-            }
-        }
-    });
-    let mut rank = vec![0u32; n];
-    for (s, &i) in order.iter().enumerate() {
-        rank[i as usize] = s as u32;
-    }
-    let mut bits = vec![0u64; n * words];
-    bits.par_chunks_mut(words)
-        .zip(rank.par_iter())
-        .for_each(|(b, &s)| {
-            let s = s as usize;
-            b.copy_from_slice(&sorted_bits[s * words..(s + 1) * words]);
-        });
-    Ok(bits)
+    Ok(Columns::new(coords)?.occupancy(kernel_size))
+}
+
+/// The stride-1 map of odd `kernel_size` on a voxel set sorted into `columns`: the same
+/// map as [`submanifold`], from a column sweep instead of `k³` hash probes per voxel.
+/// Holds a `k³` table per voxel while it runs, so it is meant for small kernels.
+pub fn submanifold_columns(columns: &Columns, kernel_size: usize) -> Result<KernelMap> {
+    kernel_offsets(kernel_size)?; // checks the size
+    let table = columns.neighbours_table(columns, 1, kernel_size);
+    Ok(from_table(
+        columns.len(),
+        kernel_size,
+        &table,
+        &columns.rank,
+    ))
+}
+
+/// The stride-2 kernel-3 map from `fine` to `coarse` (the voxels `floor(c / 2)` of
+/// `fine`, or any voxel set), both sorted into columns: the same map as [`strided`].
+pub fn strided_columns(fine: &Columns, coarse: &Columns) -> KernelMap {
+    let table = coarse.neighbours_table(fine, 2, 3);
+    from_table(fine.len(), 3, &table, &coarse.rank)
 }
 
 /// One cloud's kernel map as int64 vectors (the binding's form): pairs grouped by offset.
@@ -497,7 +509,7 @@ mod tests {
 
     #[test]
     fn occupancy_matches_the_kernel_map() {
-        for (ks, seed) in [(3, 1u64), (5, 2), (7, 3), (1, 4)] {
+        for (ks, seed) in [(3, 1u64), (5, 2), (7, 3), (1, 4), (9, 5), (11, 6)] {
             let c = cloud(3000, 24, seed);
             let table = CoordTable::new(&c).unwrap();
             let m = submanifold(&c, &table, ks).unwrap();
@@ -514,6 +526,103 @@ mod tests {
         assert!(occupancy(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
         assert!(occupancy(&[[0, 0, 1 << 29]], 3).is_err());
         assert!(occupancy(&[[0, 0, 0]], 4).is_err());
+    }
+
+    /// A surface-like voxel set (a sphere shell), shuffled: what scans look like.
+    fn shell(n: i32, seed: u64) -> Vec<Coord> {
+        let mut v = Vec::new();
+        for x in -n..=n {
+            for y in -n..=n {
+                for z in -n..=n {
+                    let d = ((x * x + y * y + z * z) as f64).sqrt();
+                    if (d - n as f64 + 1.0).abs() < 1.0 {
+                        v.push([x, y, z]);
+                    }
+                }
+            }
+        }
+        let mut rng = crate::rng::SplitMix64::new(seed);
+        for i in (1..v.len()).rev() {
+            v.swap(i, (rng.next_u64() % (i as u64 + 1)) as usize);
+        }
+        v
+    }
+
+    #[test]
+    fn column_sweeps_give_the_hash_maps() {
+        let clouds = [
+            cloud(3000, 20, 5),
+            cloud(4000, 40, 6),
+            shell(14, 7),
+            shell(5, 8),
+        ];
+        for c in &clouds {
+            let cols = Columns::new(c).unwrap();
+            let t = CoordTable::new(c).unwrap();
+            for ks in [1, 3, 5, 7] {
+                assert_eq!(
+                    submanifold_columns(&cols, ks).unwrap(),
+                    submanifold(c, &t, ks).unwrap()
+                );
+            }
+            let (coarse, _) = downsample(c);
+            let m = strided_columns(&cols, &Columns::new(&coarse).unwrap());
+            assert_eq!(m, strided(c, &t, &coarse));
+            assert_eq!(grouped(&m), brute(c, &coarse, 3, 2));
+        }
+        // Negative coordinates, a single voxel, one column.
+        for c in [
+            vec![[-3, -7, 2]],
+            (0..9).map(|z| [1, -1, z * 2 - 5]).collect(),
+        ] {
+            let cols = Columns::new(&c).unwrap();
+            let t = CoordTable::new(&c).unwrap();
+            assert_eq!(
+                submanifold_columns(&cols, 3).unwrap(),
+                submanifold(&c, &t, 3).unwrap()
+            );
+            assert_eq!(
+                occupancy(&c, 5).unwrap().len(),
+                c.len() * occupancy_words(5)
+            );
+        }
+    }
+
+    #[test]
+    fn column_sweeps_are_the_same_on_any_thread_count() {
+        let c = cloud(20000, 60, 9);
+        let pool = |n| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+        };
+        let run = |n: usize| {
+            pool(n).install(|| {
+                let cols = Columns::new(&c).unwrap();
+                let (coarse, _) = downsample(&c);
+                let down = strided_columns(&cols, &Columns::new(&coarse).unwrap());
+                (
+                    cols.occupancy(7),
+                    submanifold_columns(&cols, 3).unwrap(),
+                    down,
+                )
+            })
+        };
+        assert_eq!(run(1), run(4));
+    }
+
+    #[test]
+    fn columns_reject_duplicates_and_far_coordinates() {
+        let e = Columns::new(&[[1, 2, 3], [0, 0, 0], [1, 2, 3]])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("rows 0 and 2"), "{e}");
+        assert!(Columns::new(&[[0, COORD_RANGE, 0]]).is_err());
+        let none = Columns::new(&[]).unwrap();
+        assert!(none.is_empty() && none.occupancy(3).is_empty());
+        let m = submanifold_columns(&none, 3).unwrap();
+        assert_eq!((m.num_pairs(), m.ptr.len(), m.n_out), (0, 28, 0));
     }
 
     #[test]

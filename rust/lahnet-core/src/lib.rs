@@ -9,6 +9,7 @@
 //! Every function is parallel over the ambient rayon pool and deterministic: the same
 //! input and seed give the same output whatever the number of threads.
 
+pub mod columns;
 pub mod error;
 pub mod icp;
 pub mod kernel_map;

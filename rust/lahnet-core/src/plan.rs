@@ -10,7 +10,8 @@
 
 use crate::error::{invalid, Result};
 use crate::kernel_map::{
-    downsample, occupancy, strided, submanifold, Coord, CoordTable, KernelMap,
+    downsample, kernel_offsets, strided_columns, submanifold, submanifold_columns, Columns, Coord,
+    CoordTable, KernelMap,
 };
 use crate::windows::{check_window_size, partition, PartitionParams};
 use rayon::prelude::*;
@@ -108,28 +109,29 @@ fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
 /// Builds the plan of one voxelised cloud (unique integer voxel coordinates).
 pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
     check(coords.as_slice(), params)?;
-    // The occupancy mask and the level hierarchy are independent: built side by side (the
-    // hash tables are filled sequentially, so one task alone leaves a core idle).
+    kernel_offsets(params.conv1_kernel)?; // checks the size
+                                          // Level 0 sorted into columns once: its occupancy mask and its 3³ map both sweep them.
+    let columns0 = Columns::new(&coords)?;
+    // The occupancy mask and the level hierarchy are independent: built side by side.
     let (occ, built) = rayon::join(
-        || occupancy(&coords, params.conv1_kernel),
-        || hierarchy(&coords, params),
+        || columns0.occupancy(params.conv1_kernel),
+        || hierarchy(&coords, &columns0, params),
     );
-    let occ = occ?;
     let Hierarchy {
-        tables,
         coarse,
+        columns,
         parents,
         down,
         conv1,
     } = built?;
     let mut levels = vec![coords];
     levels.extend(coarse);
+    let sorted: Vec<&Columns> = std::iter::once(&columns0).chain(&columns).collect();
     let (sub3, windows) = rayon::join(
         || {
-            levels
+            sorted
                 .par_iter()
-                .zip(tables.par_iter())
-                .map(|(c, t)| submanifold(c, t, 3))
+                .map(|c| submanifold_columns(c, 3))
                 .collect::<Result<Vec<_>>>()
         },
         || {
@@ -153,32 +155,40 @@ pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
 
 /// Everything per level but the stride-1 maps and the windows.
 struct Hierarchy {
-    tables: Vec<CoordTable>,
     coarse: Vec<Vec<Coord>>,
+    /// The coarse levels sorted into columns.
+    columns: Vec<Columns>,
     parents: Vec<Vec<u32>>,
     down: Vec<KernelMap>,
     conv1: Option<KernelMap>,
 }
 
-fn hierarchy(coords: &[Coord], params: &PlanParams) -> Result<Hierarchy> {
-    let table0 = CoordTable::new(coords)?;
+fn hierarchy(coords: &[Coord], columns0: &Columns, params: &PlanParams) -> Result<Hierarchy> {
     let conv1 = if params.conv1_map {
-        Some(submanifold(coords, &table0, params.conv1_kernel)?)
+        Some(submanifold(
+            coords,
+            &CoordTable::new(coords)?,
+            params.conv1_kernel,
+        )?)
     } else {
         None
     };
     let mut h = Hierarchy {
-        tables: vec![table0],
         coarse: Vec::new(),
+        columns: Vec::new(),
         parents: Vec::new(),
         down: Vec::new(),
         conv1,
     };
     for l in 1..params.levels {
-        let fine: &[Coord] = if l == 1 { coords } else { &h.coarse[l - 2] };
+        let (fine, fine_columns) = match l {
+            1 => (coords, columns0),
+            _ => (h.coarse[l - 2].as_slice(), &h.columns[l - 2]),
+        };
         let (coarse, parent) = downsample(fine);
-        h.down.push(strided(fine, &h.tables[l - 1], &coarse));
-        h.tables.push(CoordTable::new(&coarse)?);
+        let columns = Columns::new(&coarse)?;
+        h.down.push(strided_columns(fine_columns, &columns));
+        h.columns.push(columns);
         h.coarse.push(coarse);
         h.parents.push(parent);
     }

@@ -1,0 +1,251 @@
+//! A voxel set sorted by `(x, y, z)` and cut into `(x, y)` columns, and the neighbourhood
+//! sweeps that run on it: the occupancy mask of the first convolution and the stride-1
+//! kernel maps.
+//!
+//! A voxel's neighbours at `(dx, dy, ·)` all lie in one column, and the columns within
+//! `r` of a column in `x` and `y` are, for each `dx`, one run of consecutive columns. So a
+//! block of columns, taken in order, finds its neighbouring columns with `k` cursors that
+//! only move forward, and reads each neighbouring column's `z` run with a pointer that only
+//! moves forward too: no hash probe at all, where a hash table needs one per voxel and
+//! offset (`k³` random reads per voxel).
+
+use crate::error::{invalid, Result};
+use crate::kernel_map::{occupancy_words, split_ranges, Coord, COORD_RANGE};
+use rayon::prelude::*;
+
+/// Voxels per block of whole columns: one rayon task each.
+const BLOCK: usize = 512;
+/// No voxel (a missing neighbour).
+pub const NONE: u32 = u32::MAX;
+
+/// A voxel set in `(x, y, z)` order, cut into `(x, y)` columns.
+#[derive(Debug, Clone)]
+pub struct Columns {
+    /// Sorted position -> voxel index.
+    pub order: Vec<u32>,
+    /// Voxel index -> sorted position.
+    pub rank: Vec<u32>,
+    /// `z` of each sorted position.
+    zs: Vec<i32>,
+    /// `(x, y)` of each column, ascending.
+    heads: Vec<[i32; 2]>,
+    /// Column `c` holds sorted positions `starts[c]..starts[c + 1]`.
+    starts: Vec<usize>,
+}
+
+impl Columns {
+    /// Sorts `coords` (unique voxel coordinates within ±2^29) into columns.
+    pub fn new(coords: &[Coord]) -> Result<Self> {
+        let n = coords.len();
+        if n >= NONE as usize {
+            return invalid(format!("too many voxels: {n}"));
+        }
+        if let Some(c) = coords
+            .iter()
+            .find(|c| c.iter().any(|x| x.abs() >= COORD_RANGE))
+        {
+            return invalid(format!(
+                "voxel coordinates must lie within ±2^29, got {c:?}"
+            ));
+        }
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.par_sort_unstable_by_key(|&i| coords[i as usize]);
+        if let Some(w) = order
+            .windows(2)
+            .find(|w| coords[w[0] as usize] == coords[w[1] as usize])
+        {
+            let (a, b) = (w[0].min(w[1]), w[0].max(w[1]));
+            return invalid(format!(
+                "voxel coordinates must be unique: rows {a} and {b} are both {:?}",
+                coords[a as usize]
+            ));
+        }
+        let mut rank = vec![0u32; n];
+        let mut zs = Vec::with_capacity(n);
+        let mut heads: Vec<[i32; 2]> = Vec::new();
+        let mut starts = Vec::new();
+        for (s, &i) in order.iter().enumerate() {
+            let c = coords[i as usize];
+            rank[i as usize] = s as u32;
+            zs.push(c[2]);
+            if heads.last() != Some(&[c[0], c[1]]) {
+                heads.push([c[0], c[1]]);
+                starts.push(s);
+            }
+        }
+        starts.push(n);
+        Ok(Self {
+            order,
+            rank,
+            zs,
+            heads,
+            starts,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.order.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.order.is_empty()
+    }
+
+    /// The `z` run of column `c`, ascending.
+    fn run(&self, c: usize) -> &[i32] {
+        &self.zs[self.starts[c]..self.starts[c + 1]]
+    }
+
+    /// Blocks of whole columns of about [`BLOCK`] voxels: `(first column, end column)`.
+    fn blocks(&self) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        let mut c0 = 0;
+        for c in 1..=self.heads.len() {
+            if c == self.heads.len() || self.starts[c] - self.starts[c0] >= BLOCK {
+                out.push((c0, c));
+                c0 = c;
+            }
+        }
+        out
+    }
+
+    /// Sorted-position bounds of `blocks`, scaled by `per` (items per voxel).
+    fn bounds(&self, blocks: &[(usize, usize)], per: usize) -> Vec<usize> {
+        let mut b: Vec<usize> = blocks
+            .iter()
+            .map(|&(c0, _)| self.starts[c0] * per)
+            .collect();
+        b.push(self.len() * per);
+        b
+    }
+
+    /// Cursors for a block of outputs starting at `(x, y)`: per `dx ∈ [-r, r]`, the first
+    /// column at or after `(x + dx, y - r)`.
+    fn cursors(&self, [x, y]: [i32; 2], r: i32) -> Vec<usize> {
+        (-r..=r)
+            .map(|dx| self.heads.partition_point(|h| *h < [x + dx, y - r]))
+            .collect()
+    }
+
+    /// The columns within `r` of `(x, y)` in `x` and `y`, as `(dx + r, dy + r, column)`,
+    /// into `near`. Calls must come in ascending `(x, y)` with the same `cursors`.
+    fn near(&self, [x, y]: [i32; 2], r: i32, cursors: &mut [usize], near: &mut Vec<[usize; 3]>) {
+        near.clear();
+        for (a, cur) in cursors.iter_mut().enumerate() {
+            let nx = x + a as i32 - r;
+            let lo = [nx, y - r];
+            while *cur < self.heads.len() && self.heads[*cur] < lo {
+                *cur += 1;
+            }
+            let mut nc = *cur;
+            while nc < self.heads.len() && self.heads[nc][0] == nx && self.heads[nc][1] <= y + r {
+                near.push([a, (self.heads[nc][1] - y + r) as usize, nc]);
+                nc += 1;
+            }
+        }
+    }
+
+    /// For the output columns `c0..c1` of `self`, read from `inputs` at `scale · coordinate`
+    /// through a kernel of side `k`: calls `visit(q, base, at, zs, p)` for every output
+    /// voxel (sorted position `first + q`, scaled `z` = `at`) and every input column within
+    /// reach, with `zs` the input `z`s within `at ± k/2` (ascending; the first at sorted
+    /// position `p` of `inputs`) and `base` the weight slot of its `(dx, dy)` at `dz = -k/2`.
+    /// Per output voxel the columns come in slot order.
+    fn sweep(
+        &self,
+        inputs: &Columns,
+        scale: i32,
+        (c0, c1): (usize, usize),
+        k: usize,
+        mut visit: impl FnMut(usize, usize, i32, &[i32], usize),
+    ) {
+        let r = (k / 2) as i32;
+        let scaled = |[x, y]: [i32; 2]| [x * scale, y * scale];
+        let mut cursors = inputs.cursors(scaled(self.heads[c0]), r);
+        let mut near = Vec::with_capacity(k * k);
+        let first = self.starts[c0];
+        for c in c0..c1 {
+            inputs.near(scaled(self.heads[c]), r, &mut cursors, &mut near);
+            let run = self.run(c);
+            let q0 = self.starts[c] - first;
+            for &[a, b, nc] in &near {
+                let other = inputs.run(nc);
+                let p0 = inputs.starts[nc];
+                let base = (a * k + b) * k;
+                let mut lo = 0;
+                for (q, &z) in run.iter().enumerate() {
+                    let at = z * scale;
+                    while lo < other.len() && other[lo] < at - r {
+                        lo += 1;
+                    }
+                    let mut hi = lo;
+                    while hi < other.len() && other[hi] <= at + r {
+                        hi += 1;
+                    }
+                    if hi > lo {
+                        visit(q0 + q, base, at, &other[lo..hi], p0 + lo);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The occupancy mask of kernel side `k` (see [`crate::kernel_map::occupancy`]), rows
+    /// in voxel order.
+    pub fn occupancy(&self, k: usize) -> Vec<u64> {
+        let words = occupancy_words(k);
+        let r = (k / 2) as i32;
+        let blocks = self.blocks();
+        let mut sorted = vec![0u64; self.len() * words];
+        let mut parts = split_ranges(&mut sorted, &self.bounds(&blocks, words));
+        parts
+            .par_iter_mut()
+            .zip(blocks.par_iter())
+            .for_each(|(out, &block)| {
+                self.sweep(self, 1, block, k, |q, base, at, zs, _| {
+                    // The column's dz bits are consecutive slots: one mask, one or two words.
+                    let mask = zs.iter().fold(0u64, |m, &z| m | 1 << (z - at + r));
+                    let (w, shift) = (q * words + base / 64, base % 64);
+                    out[w] |= mask << shift;
+                    if shift + k > 64 {
+                        out[w + 1] |= mask >> (64 - shift);
+                    }
+                });
+            });
+        self.to_voxel_order(&sorted, words)
+    }
+
+    /// `table[s * k³ + slot]`, `s` a sorted position of `self`: the voxel of `inputs` at
+    /// kernel offset `slot` of `scale ·` that voxel, or [`NONE`].
+    pub fn neighbours_table(&self, inputs: &Columns, scale: i32, k: usize) -> Vec<u32> {
+        let volume = k.pow(3);
+        let r = (k / 2) as i32;
+        let blocks = self.blocks();
+        let mut sorted = vec![NONE; self.len() * volume];
+        let mut parts = split_ranges(&mut sorted, &self.bounds(&blocks, volume));
+        parts
+            .par_iter_mut()
+            .zip(blocks.par_iter())
+            .for_each(|(out, &block)| {
+                self.sweep(inputs, scale, block, k, |q, base, at, zs, p| {
+                    for (i, &z) in zs.iter().enumerate() {
+                        let slot = base + (z - at + r) as usize;
+                        out[q * volume + slot] = inputs.order[p + i];
+                    }
+                });
+            });
+        sorted
+    }
+
+    /// Rows of `per` items from sorted order to voxel order.
+    fn to_voxel_order<T: Copy + Default + Send + Sync>(&self, sorted: &[T], per: usize) -> Vec<T> {
+        let mut out = vec![T::default(); self.len() * per];
+        out.par_chunks_mut(per.max(1))
+            .zip(self.rank.par_iter())
+            .for_each(|(row, &s)| {
+                let s = s as usize;
+                row.copy_from_slice(&sorted[s * per..(s + 1) * per]);
+            });
+        out
+    }
+}
