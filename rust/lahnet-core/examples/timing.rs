@@ -67,6 +67,13 @@ fn main() {
                 t.elapsed().as_secs_f64() * 1e3,
                 m.len()
             );
+            let t = Instant::now();
+            let m = lahnet_core::matching::matches(&fa, &fb, false).unwrap();
+            println!(
+                "nearest matches {size}x{size}x32: {:.1} ms ({} pairs)",
+                t.elapsed().as_secs_f64() * 1e3,
+                m.len()
+            );
         }
         return;
     }

@@ -9,6 +9,8 @@
 use crate::error::{invalid, Result};
 use rayon::prelude::*;
 use std::ops::Range;
+
+mod avx2;
 use std::sync::atomic::{AtomicI32, Ordering::Relaxed};
 
 /// Targets per lane group (the AVX2 width in f32).
@@ -399,10 +401,7 @@ type Seen = Vec<(u32, u32, f32)>;
 /// `k` in order; every target vector loaded serves all `R` rows, and fixed-size chunks keep
 /// the loop free of bounds checks. The block is done in halves to bound register use.
 #[inline(always)]
-fn dot_rows<const FMA: bool, const R: usize>(
-    a: [&[f32]; R],
-    block: &[f32],
-) -> [[[f32; LANES]; FILTER_GROUPS]; R] {
+fn dot_rows<const R: usize>(a: [&[f32]; R], block: &[f32]) -> [[[f32; LANES]; FILTER_GROUPS]; R] {
     let mut acc = [[[0.0f32; LANES]; FILTER_GROUPS]; R];
     let dim = a[0].len();
     for half in 0..2 {
@@ -413,11 +412,7 @@ fn dot_rows<const FMA: bool, const R: usize>(
                 for l in 0..LANES {
                     let b = bk[q * LANES + l];
                     for r in 0..R {
-                        acc[r][q][l] = if FMA {
-                            x[r].mul_add(b, acc[r][q][l])
-                        } else {
-                            x[r] * b + acc[r][q][l]
-                        };
+                        acc[r][q][l] += x[r] * b;
                     }
                 }
             }
@@ -431,7 +426,8 @@ fn dot_rows<const FMA: bool, const R: usize>(
 /// lag behind the shared values, which only admits extra candidates).
 struct SlabScan<'a> {
     f: &'a Filter,
-    mins: &'a SharedMin,
+    /// The shared column minima; `None`: rows alone (no column is tested or recorded).
+    mins: Option<&'a SharedMin>,
     seen: &'a mut Seen,
     rows: Vec<usize>,
     norms: Vec<f32>,
@@ -444,7 +440,7 @@ impl<'a> SlabScan<'a> {
         src: &Features,
         f: &'a Filter,
         rows: Range<usize>,
-        mins: &'a SharedMin,
+        mins: Option<&'a SharedMin>,
         seen: &'a mut Seen,
     ) -> Self {
         let rows: Vec<usize> = rows.collect();
@@ -472,8 +468,10 @@ impl<'a> SlabScan<'a> {
     }
 
     fn refresh(&mut self, t0: usize, t1: usize) {
-        for j in t0 * BLOCK..t1 * BLOCK {
-            self.local_min[j] = self.mins.get(j);
+        if let Some(mins) = self.mins {
+            for j in t0 * BLOCK..t1 * BLOCK {
+                self.local_min[j] = mins.get(j);
+            }
         }
     }
 
@@ -497,10 +495,10 @@ impl<'a> SlabScan<'a> {
                 cands.push((dt, j as u32));
                 self.row_min[r] = self.row_min[r].min(dt);
             }
-            if dt <= self.local_min[j] + eps2 {
+            if let Some(mins) = self.mins.filter(|_| dt <= self.local_min[j] + eps2) {
                 self.seen.push((j as u32, self.rows[r] as u32, dt));
                 self.local_min[j] = self.local_min[j].min(dt);
-                self.mins.lower(j, dt);
+                mins.lower(j, dt);
             }
         }
     }
@@ -520,7 +518,7 @@ const TILE_BYTES: usize = 32 * 1024;
 /// every pair of rows of the slab passes over a tile before the next one is loaded: the
 /// dot products are then bound by FMA throughput, not by streaming targets from L2.
 #[inline(always)]
-fn filter_rows<const FMA: bool, const R: usize>(
+fn filter_rows<const R: usize>(
     src: &Features,
     f: &Filter,
     rows: Range<usize>,
@@ -528,7 +526,7 @@ fn filter_rows<const FMA: bool, const R: usize>(
     seen: &mut Seen,
     out: &mut [Vec<(f32, u32)>],
 ) {
-    let mut scan = SlabScan::new(src, f, rows, mins, seen);
+    let mut scan = SlabScan::new(src, f, rows, Some(mins), seen);
     let dim = f.dim;
     for (t0, t1) in scan.tiles() {
         scan.refresh(t0, t1);
@@ -536,7 +534,7 @@ fn filter_rows<const FMA: bool, const R: usize>(
             let (group, distinct) = scan.group::<R>(first);
             for blk in t0..t1 {
                 let block = &f.groups[blk * dim * BLOCK..(blk + 1) * dim * BLOCK];
-                let accs = dot_rows::<FMA, R>(group.map(|r| src.row(scan.rows[r])), block);
+                let accs = dot_rows::<R>(group.map(|r| src.row(scan.rows[r])), block);
                 for (&r, acc) in group.iter().zip(&accs).take(distinct) {
                     for (q, acc_q) in acc.iter().enumerate() {
                         let j0 = (blk * FILTER_GROUPS + q) * LANES;
@@ -562,19 +560,6 @@ fn filter_rows<const FMA: bool, const R: usize>(
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn filter_rows_fma(
-    src: &Features,
-    f: &Filter,
-    rows: Range<usize>,
-    mins: &SharedMin,
-    seen: &mut Seen,
-    out: &mut [Vec<(f32, u32)>],
-) {
-    filter_rows::<true, 2>(src, f, rows, mins, seen, out)
-}
-
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn filter_rows_avx512(
     src: &Features,
@@ -589,7 +574,7 @@ unsafe fn filter_rows_avx512(
     // four rows), then a masked test of each row's 64 distances.
     use std::arch::x86_64::*;
     const R: usize = 4;
-    let mut scan = SlabScan::new(src, f, rows, mins, seen);
+    let mut scan = SlabScan::new(src, f, rows, Some(mins), seen);
     let dim = f.dim;
     let eps2 = _mm512_set1_ps(f.eps2);
     let mut d = [0.0f32; BLOCK];
@@ -662,13 +647,21 @@ enum Path {
 }
 
 impl Path {
+    /// Source rows per parallel task: whole register tiles, several per L1 tile of targets.
+    fn slab(self) -> usize {
+        match self {
+            Path::Avx2Fma => avx2::SLAB,
+            _ => SLAB,
+        }
+    }
+
     /// The paths this CPU can run, fastest last.
     fn available() -> Vec<Path> {
         let mut out = vec![Path::Portable];
         #[cfg(target_arch = "x86_64")]
         {
             let fma = std::arch::is_x86_feature_detected!("fma");
-            if fma && std::arch::is_x86_feature_detected!("avx2") {
+            if avx2::available() {
                 out.push(Path::Avx2Fma);
             }
             if fma && std::arch::is_x86_feature_detected!("avx512f") {
@@ -695,8 +688,8 @@ fn run_filter(
         #[cfg(target_arch = "x86_64")]
         Path::Avx512 => unsafe { filter_rows_avx512(src, f, rows, mins, seen, out) },
         #[cfg(target_arch = "x86_64")]
-        Path::Avx2Fma => unsafe { filter_rows_fma(src, f, rows, mins, seen, out) },
-        _ => filter_rows::<false, 2>(src, f, rows, mins, seen, out),
+        Path::Avx2Fma => unsafe { avx2::filter_tiles(src, f, rows, Some(mins), seen, out) },
+        _ => filter_rows::<2>(src, f, rows, mins, seen, out),
     }
 }
 
@@ -747,11 +740,12 @@ fn nearest_both_filtered_on(path: Path, src: &Features, tgt: &Features) -> Optio
     let (n, m) = (src.len(), tgt.len());
     let mut row_cands: Vec<Vec<(f32, u32)>> = vec![Vec::new(); n];
     let mins = SharedMin::new(&column_bounds(src, tgt, &f));
+    let slab = path.slab();
     let seen = row_cands
-        .par_chunks_mut(SLAB)
+        .par_chunks_mut(slab)
         .enumerate()
         .fold(Seen::new, |mut seen, (s, out)| {
-            let start = s * SLAB;
+            let start = s * slab;
             run_filter(
                 path,
                 src,
@@ -818,6 +812,17 @@ pub fn nearest_both(src: &Features, tgt: &Features) -> Result<NearestBoth> {
 /// `(source, target)` pairs: every source row with its nearest target, or with
 /// `mutual` only the pairs that are each other's nearest neighbour.
 pub fn matches(src: &Features, tgt: &Features, mutual: bool) -> Result<Vec<[u32; 2]>> {
+    if !mutual && src.dim == tgt.dim && !src.is_empty() && !tgt.is_empty() {
+        check_sides(src, tgt)?;
+        // One direction only: no column minima to keep.
+        if let Some(rows) = avx2::nearest_rows(src, tgt) {
+            return Ok(rows
+                .iter()
+                .enumerate()
+                .map(|(i, &(j, _))| [i as u32, j])
+                .collect());
+        }
+    }
     let nn = nearest_both(src, tgt)?;
     Ok(nn
         .src_to_tgt
@@ -1000,13 +1005,61 @@ mod tests {
                 Features::new(&a, dim).unwrap(),
                 Features::new(&b, dim).unwrap(),
             );
-            let fast = nearest_both_filtered(&fa, &fb).expect("finite norms");
-            assert_eq!(
-                fast,
-                nearest_both_direct(&fa, &fb).unwrap(),
-                "{n} x {m} x {dim}"
-            );
+            let direct = nearest_both_direct(&fa, &fb).unwrap();
+            // Every instruction-set path this CPU has (portable, AVX2 tiles, AVX-512).
+            for path in Path::available() {
+                let fast = nearest_both_filtered_on(path, &fa, &fb).expect("finite norms");
+                assert_eq!(fast, direct, "{path:?}: {n} x {m} x {dim}");
+            }
         }
+    }
+
+    #[test]
+    fn one_sided_tiles_equal_the_direct_sum() {
+        // Odd row counts (a short last tile and slab), targets not a whole block, ties.
+        let mut rng = SplitMix64::new(11);
+        for &(n, m, dim, grid) in &[
+            (1001, 3000, 32, true),
+            (97, 2100, 5, false),
+            (7, 64, 32, false),
+            (200, 17, 1, true),
+            (13, 130, 64, false),
+        ] {
+            let mut draw = |len: usize| -> Vec<f32> {
+                (0..len)
+                    .map(|_| {
+                        if grid {
+                            (rng.next_u64() % 3) as f32
+                        } else {
+                            rng.uniform() as f32 - 0.5
+                        }
+                    })
+                    .collect()
+            };
+            let (a, b) = (draw(n * dim), draw(m * dim));
+            let (fa, fb) = (
+                Features::new(&a, dim).unwrap(),
+                Features::new(&b, dim).unwrap(),
+            );
+            let direct = nearest_both_direct(&fa, &fb).unwrap();
+            if let Some(rows) = avx2::nearest_rows(&fa, &fb) {
+                let (j, d): (Vec<u32>, Vec<f32>) = rows.into_iter().unzip();
+                assert_eq!(j, direct.src_to_tgt, "{n} x {m} x {dim}");
+                assert_eq!(d, direct.src_dist, "{n} x {m} x {dim}");
+            }
+            let want: Vec<[u32; 2]> = direct
+                .src_to_tgt
+                .iter()
+                .enumerate()
+                .map(|(i, &j)| [i as u32, j])
+                .collect();
+            assert_eq!(matches(&fa, &fb, false).unwrap(), want);
+        }
+        // Squared norms too large for the filter's bound: the two-direction fallback.
+        let a = [1e30f32, 0.0, 0.0, 1e30];
+        let fa = Features::new(&a, 2).unwrap();
+        assert!(avx2::nearest_rows(&fa, &fa).is_none());
+        assert_eq!(matches(&fa, &fa, false).unwrap(), vec![[0, 0], [1, 1]]);
     }
 
     #[test]
