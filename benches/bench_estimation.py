@@ -51,7 +51,8 @@ def ratio(ref: float, ours: float) -> str:
 
 def bench_matching(rows: list, torch, faiss) -> None:
     print("\nmutual_matches, 32-d unit features; ms, ratio = reference / lahnet")
-    print(f"{'N x M':>13}{'lahnet':>9}{'faiss':>9}{'ratio':>8}{'torch':>9}{'ratio':>8}")
+    print("(mutual: both directions; nearest: mutual=False, every source row's nearest target)")
+    print(f"{'N x M':>13}{'kind':>8}{'lahnet':>9}{'faiss':>9}{'ratio':>8}{'torch':>9}{'ratio':>8}")
     rng = np.random.default_rng(0)
     for n in (5000, 20000):
         a = rng.normal(size=(n, 32)).astype(np.float32)
@@ -59,34 +60,48 @@ def bench_matching(rows: list, torch, faiss) -> None:
         a /= np.linalg.norm(a, axis=1, keepdims=True)
         b /= np.linalg.norm(b, axis=1, keepdims=True)
         reps = 10 if n <= 5000 else 2
-        t_lr = best(lambda a=a, b=b: lr.mutual_matches(a, b), reps)
-        t_fa = t_th = math.nan
-        if faiss:
+        for mutual in (True, False):
+            t_lr = best(lambda a=a, b=b, m=mutual: lr.mutual_matches(a, b, mutual=m), reps)
+            t_fa = t_th = math.nan
+            if faiss:
 
-            def fa(a=a, b=b):
-                ia, ib = faiss.IndexFlatL2(32), faiss.IndexFlatL2(32)
-                ia.add(b)
-                ib.add(a)
-                fwd, bwd = ia.search(a, 1)[1][:, 0], ib.search(b, 1)[1][:, 0]
-                return np.flatnonzero(bwd[fwd] == np.arange(len(a)))
+                def fa(a=a, b=b, m=mutual):
+                    ia = faiss.IndexFlatL2(32)
+                    ia.add(b)
+                    fwd = ia.search(a, 1)[1][:, 0]
+                    if not m:
+                        return fwd
+                    ib = faiss.IndexFlatL2(32)
+                    ib.add(a)
+                    bwd = ib.search(b, 1)[1][:, 0]
+                    return np.flatnonzero(bwd[fwd] == np.arange(len(a)))
 
-            t_fa = best(fa, reps)
-        if torch:
-            ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+                t_fa = best(fa, reps)
+            if torch:
+                ta, tb = torch.from_numpy(a), torch.from_numpy(b)
 
-            def th(a=ta, b=tb):
-                d = torch.cdist(a, b)
-                fwd, bwd = d.argmin(1), d.argmin(0)
-                return torch.nonzero(bwd[fwd] == torch.arange(len(a)))
+                def th(a=ta, b=tb, m=mutual):
+                    d = torch.cdist(a, b)
+                    fwd = d.argmin(1)
+                    if not m:
+                        return fwd
+                    return torch.nonzero(d.argmin(0)[fwd] == torch.arange(len(a)))
 
-            t_th = best(th, reps)
-        rows.append(
-            {"op": "mutual_matches", "n": n, "lahnet_s": t_lr, "faiss_s": t_fa, "torch_s": t_th}
-        )
-        print(
-            f"{f'{n}x{n}':>13}{t_lr * 1e3:>9.1f}{t_fa * 1e3:>9.1f}{ratio(t_fa, t_lr)}"
-            f"{t_th * 1e3:>9.1f}{ratio(t_th, t_lr)}"
-        )
+                t_th = best(th, reps)
+            kind = "mutual" if mutual else "nearest"
+            rows.append(
+                {
+                    "op": "mutual_matches" if mutual else "nearest_matches",
+                    "n": n,
+                    "lahnet_s": t_lr,
+                    "faiss_s": t_fa,
+                    "torch_s": t_th,
+                }
+            )
+            print(
+                f"{f'{n}x{n}':>13}{kind:>8}{t_lr * 1e3:>9.1f}{t_fa * 1e3:>9.1f}"
+                f"{ratio(t_fa, t_lr)}{t_th * 1e3:>9.1f}{ratio(t_th, t_lr)}"
+            )
 
 
 def bench_knn(rows: list, clouds: list, scipy_spatial, pykdtree) -> None:
