@@ -980,6 +980,19 @@ mod tests {
         }
     }
 
+    /// `len` values on a coarse grid (equal distances are common) or uniform in ±0.5.
+    fn draw(rng: &mut SplitMix64, len: usize, grid: bool) -> Vec<f32> {
+        (0..len)
+            .map(|_| {
+                if grid {
+                    (rng.next_u64() % 3) as f32
+                } else {
+                    rng.uniform() as f32 - 0.5
+                }
+            })
+            .collect()
+    }
+
     #[test]
     fn filter_path_equals_direct_on_large_inputs() {
         // Many slabs (an odd last one), several tiles and blocks, ties and unit vectors.
@@ -989,18 +1002,7 @@ mod tests {
             (777, 2100, 5, false),
             (257, 64, 32, false),
         ] {
-            let mut draw = |len: usize| -> Vec<f32> {
-                (0..len)
-                    .map(|_| {
-                        if grid {
-                            (rng.next_u64() % 3) as f32
-                        } else {
-                            rng.uniform() as f32 - 0.5
-                        }
-                    })
-                    .collect()
-            };
-            let (a, b) = (draw(n * dim), draw(m * dim));
+            let (a, b) = (draw(&mut rng, n * dim, grid), draw(&mut rng, m * dim, grid));
             let (fa, fb) = (
                 Features::new(&a, dim).unwrap(),
                 Features::new(&b, dim).unwrap(),
@@ -1025,18 +1027,7 @@ mod tests {
             (200, 17, 1, true),
             (13, 130, 64, false),
         ] {
-            let mut draw = |len: usize| -> Vec<f32> {
-                (0..len)
-                    .map(|_| {
-                        if grid {
-                            (rng.next_u64() % 3) as f32
-                        } else {
-                            rng.uniform() as f32 - 0.5
-                        }
-                    })
-                    .collect()
-            };
-            let (a, b) = (draw(n * dim), draw(m * dim));
+            let (a, b) = (draw(&mut rng, n * dim, grid), draw(&mut rng, m * dim, grid));
             let (fa, fb) = (
                 Features::new(&a, dim).unwrap(),
                 Features::new(&b, dim).unwrap(),
