@@ -194,25 +194,58 @@ impl Columns {
     /// in voxel order.
     pub fn occupancy(&self, k: usize) -> Vec<u64> {
         let words = occupancy_words(k);
-        let r = (k / 2) as i32;
         let blocks = self.blocks();
         let mut sorted = vec![0u64; self.len() * words];
         let mut parts = split_ranges(&mut sorted, &self.bounds(&blocks, words));
+        // (A window longer than the bitmaps' padding cannot be read off them.)
+        let zbits = (k as i32 <= PAD).then(|| ZBits::new(self)).flatten();
         parts
             .par_iter_mut()
             .zip(blocks.par_iter())
-            .for_each(|(out, &block)| {
-                self.sweep(self, 1, block, k, |q, base, at, zs, _| {
-                    // The column's dz bits are consecutive slots: one mask, one or two words.
-                    let mask = zs.iter().fold(0u64, |m, &z| m | 1 << (z - at + r));
-                    let (w, shift) = (q * words + base / 64, base % 64);
-                    out[w] |= mask << shift;
-                    if shift + k > 64 {
-                        out[w + 1] |= mask >> (64 - shift);
-                    }
-                });
+            .for_each(|(out, &block)| match &zbits {
+                Some(z) => self.occupancy_bits(z, block, k, out),
+                None => self.occupancy_runs(block, k, out),
             });
         self.to_voxel_order(&sorted, words)
+    }
+
+    /// The occupancy rows of a block from the columns' bitmaps: per voxel and neighbouring
+    /// column, the column's `dz` bits are one shifted read.
+    fn occupancy_bits(&self, zbits: &ZBits, (c0, c1): (usize, usize), k: usize, out: &mut [u64]) {
+        let (words, r) = (occupancy_words(k), (k / 2) as i32);
+        let mut cursors = self.cursors(self.heads[c0], r);
+        let mut near = Vec::with_capacity(k * k);
+        let first = self.starts[c0];
+        for c in c0..c1 {
+            self.near(self.heads[c], r, &mut cursors, &mut near);
+            let q0 = self.starts[c] - first;
+            for &[a, b, nc] in &near {
+                let base = (a * k + b) * k;
+                let (w0, shift) = (base / 64, base % 64);
+                for (q, &z) in self.run(c).iter().enumerate() {
+                    let mask = zbits.window(nc, z - r, k);
+                    let row = &mut out[(q0 + q) * words..(q0 + q + 1) * words];
+                    row[w0] |= mask << shift;
+                    if shift + k > 64 {
+                        row[w0 + 1] |= mask >> (64 - shift);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The same rows by merging the sorted `z` runs (for columns too sparse for bitmaps).
+    fn occupancy_runs(&self, block: (usize, usize), k: usize, out: &mut [u64]) {
+        let (words, r) = (occupancy_words(k), (k / 2) as i32);
+        self.sweep(self, 1, block, k, |q, base, at, zs, _| {
+            // The column's dz bits are consecutive slots: one mask, one or two words.
+            let mask = zs.iter().fold(0u64, |m, &z| m | 1 << (z - at + r));
+            let (w, shift) = (q * words + base / 64, base % 64);
+            out[w] |= mask << shift;
+            if shift + k > 64 {
+                out[w + 1] |= mask >> (64 - shift);
+            }
+        });
     }
 
     /// `table[s * k³ + slot]`, `s` a sorted position of `self`: the voxel of `inputs` at
@@ -247,5 +280,103 @@ impl Columns {
                 row.copy_from_slice(&sorted[s * per..(s + 1) * per]);
             });
         out
+    }
+}
+
+/// Spare bits on either side of a column's bitmap: a kernel window (at most 15 bits) that
+/// reaches the column starts and ends within them.
+const PAD: i32 = 16;
+
+/// Every column's `z`s as a bitmap: bit `z - base[c]` of the words from `at[c]`, with
+/// [`PAD`] spare bits below the lowest `z` and above the highest, and one spare word.
+struct ZBits {
+    words: Vec<u64>,
+    at: Vec<usize>,
+    base: Vec<i32>,
+    top: Vec<i32>,
+}
+
+impl ZBits {
+    /// `None` when the bitmaps would outgrow a few words per voxel (columns whose voxels
+    /// lie far apart in `z`): the merge of sorted runs serves those.
+    fn new(cols: &Columns) -> Option<Self> {
+        let n = cols.heads.len();
+        let (mut at, mut base, mut top) = (
+            Vec::with_capacity(n + 1),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        );
+        let mut total = 0usize;
+        for c in 0..n {
+            let run = cols.run(c);
+            let (lo, hi) = (run[0], run[run.len() - 1]);
+            at.push(total);
+            base.push(lo - PAD);
+            top.push(hi);
+            total += ((hi - lo + 2 * PAD + 1) as usize).div_ceil(64) + 1;
+            if total > 4 * (cols.len() + n) {
+                return None;
+            }
+        }
+        at.push(total);
+        let mut words = vec![0u64; total];
+        for c in 0..n {
+            for &z in cols.run(c) {
+                let bit = (z - base[c]) as usize;
+                words[at[c] + bit / 64] |= 1 << (bit % 64);
+            }
+        }
+        Some(Self {
+            words,
+            at,
+            base,
+            top,
+        })
+    }
+
+    /// Bits `lo .. lo + k` of column `c` (bit `i` = a voxel at `z = lo + i`), without a
+    /// branch: a window that misses the column is moved into its padding, which is zero.
+    #[inline(always)]
+    fn window(&self, c: usize, lo: i32, k: usize) -> u64 {
+        // In the padding: bits 0 .. PAD (k <= PAD), and from `top + 1` on (PAD bits and
+        // the spare word). A window that reaches the column starts within 0 ..= top + 1.
+        let off = (lo - self.base[c]).clamp(0, self.top[c] - self.base[c] + 1) as usize;
+        let w = self.at[c] + off / 64;
+        let pair = (self.words[w + 1] as u128) << 64 | self.words[w] as u128;
+        (pair >> (off % 64)) as u64 & ((1u64 << k) - 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 60 columns, each with voxels at these `z`s (shifted by the column's index).
+    fn columns_at(zs: &[i32]) -> Columns {
+        let c: Vec<Coord> = (0..60)
+            .flat_map(|i| zs.iter().map(move |&z| [i % 8, i / 8, z + i]))
+            .collect();
+        Columns::new(&c).unwrap()
+    }
+
+    #[test]
+    fn bitmap_windows_read_the_columns() {
+        let zs = [-70, 0, 3, 4, 61, 66, 190];
+        let cols = columns_at(&zs);
+        let bits = ZBits::new(&cols).expect("columns a few words tall");
+        for c in 0..cols.heads.len() {
+            let run = cols.run(c);
+            for k in [1, 3, 7, 15] {
+                for lo in run[0] - 20..run[run.len() - 1] + 20 {
+                    let want = run
+                        .iter()
+                        .filter(|&&z| z >= lo && z < lo + k as i32)
+                        .fold(0u64, |m, &z| m | 1 << (z - lo));
+                    assert_eq!(bits.window(c, lo, k), want, "column {c}, lo {lo}, k {k}");
+                }
+            }
+        }
+        // Voxels 2^20 apart in one column: no bitmaps.
+        assert!(ZBits::new(&columns_at(&[0, 3, 1 << 20])).is_none());
     }
 }

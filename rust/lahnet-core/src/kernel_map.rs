@@ -507,21 +507,45 @@ mod tests {
         assert_eq!(a, b);
     }
 
+    /// The occupancy mask a kernel map implies.
+    fn mask_of(m: &KernelMap) -> Vec<u64> {
+        let words = occupancy_words(m.kernel_size);
+        let mut want = vec![0u64; m.n_out * words];
+        for k in 0..m.volume() {
+            for p in m.ptr[k]..m.ptr[k + 1] {
+                want[m.output[p] as usize * words + k / 64] |= 1 << (k % 64);
+            }
+        }
+        want
+    }
+
     #[test]
     fn occupancy_matches_the_kernel_map() {
         for (ks, seed) in [(3, 1u64), (5, 2), (7, 3), (1, 4), (9, 5), (11, 6)] {
             let c = cloud(3000, 24, seed);
             let table = CoordTable::new(&c).unwrap();
             let m = submanifold(&c, &table, ks).unwrap();
-            let bits = occupancy(&c, ks).unwrap();
-            let words = occupancy_words(ks);
-            let mut want = vec![0u64; c.len() * words];
-            for k in 0..m.volume() {
-                for p in m.ptr[k]..m.ptr[k + 1] {
-                    want[m.output[p] as usize * words + k / 64] |= 1 << (k % 64);
-                }
+            assert_eq!(occupancy(&c, ks).unwrap(), mask_of(&m), "kernel {ks}");
+        }
+        // Columns whose voxels lie far apart in z: too sparse for bitmaps, so the merge of
+        // sorted runs builds the mask. Columns a few words tall (windows across words) among
+        // a dense cloud: bitmaps.
+        let column = |far: i32| -> Vec<Coord> {
+            (0..60)
+                .flat_map(|i| [-70, 0, 3, 4, 61, 66, far].map(|z| [i % 8, i / 8, z + i]))
+                .collect()
+        };
+        let tall = column(1 << 20);
+        let mixed: Vec<Coord> = column(190).into_iter().chain(cloud(2000, 12, 7)).collect();
+        for c in [tall, mixed] {
+            let mut c = c;
+            c.sort();
+            c.dedup();
+            let table = CoordTable::new(&c).unwrap();
+            for ks in [3, 7] {
+                let m = submanifold(&c, &table, ks).unwrap();
+                assert_eq!(occupancy(&c, ks).unwrap(), mask_of(&m), "kernel {ks}");
             }
-            assert_eq!(bits, want, "kernel {ks}");
         }
         assert!(occupancy(&[[0, 0, 0], [0, 0, 0]], 3).is_err());
         assert!(occupancy(&[[0, 0, 1 << 29]], 3).is_err());
