@@ -47,21 +47,34 @@ fn to_rigid(t: &Transform) -> Rigid {
     }
 }
 
-/// Pairs (source point moved, its nearest target) within `max_d`.
-fn pairs(
+/// The nearest target `(squared distance, index)` of every source point moved by `t`,
+/// each search starting from that point's previous nearest target when there is one.
+fn nearest(
     src: &[Point],
     tree: &Tree,
     tgt: &[Point],
     t: &Transform,
-    max_d: f64,
-) -> Vec<(Point, Point, f64)> {
-    let max_sq = (max_d * max_d) as f32;
+    prev: &[(f32, u32)],
+) -> Vec<(f32, u32)> {
     src.par_iter()
-        .filter_map(|p| {
+        .enumerate()
+        .map(|(i, p)| {
             let q = apply(t, p);
-            let (d2, j) = tree.nearest_one(&q);
-            (d2 <= max_sq).then(|| (*p, tgt[j as usize], d2 as f64))
+            match prev.get(i) {
+                Some(&(_, j)) => tree.nearest_one_from(&q, &tgt[j as usize], j),
+                None => tree.nearest_one(&q),
+            }
         })
+        .collect()
+}
+
+/// Pairs (source point, its nearest target, squared distance) within `max_d`.
+fn pairs(src: &[Point], tgt: &[Point], nn: &[(f32, u32)], max_d: f64) -> Vec<(Point, Point, f64)> {
+    let max_sq = (max_d * max_d) as f32;
+    src.iter()
+        .zip(nn)
+        .filter(|(_, &(d2, _))| d2 <= max_sq)
+        .map(|(p, &(d2, j))| (*p, tgt[j as usize], d2 as f64))
         .collect()
 }
 
@@ -95,8 +108,10 @@ pub fn icp(
     let tree = Tree::new(tgt)?;
     let mut t = *init;
     let mut iterations = 0;
+    let mut nn = Vec::new();
     for _ in 0..params.max_iterations {
-        let found = pairs(src, &tree, tgt, &t, params.max_distance);
+        nn = nearest(src, &tree, tgt, &t, &nn);
+        let found = pairs(src, tgt, &nn, params.max_distance);
         let p: Vec<Vector3<f64>> = found
             .iter()
             .map(|(a, _, _)| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64))
@@ -114,7 +129,8 @@ pub fn icp(
             break;
         }
     }
-    let found = pairs(src, &tree, tgt, &t, params.max_distance);
+    nn = nearest(src, &tree, tgt, &t, &nn);
+    let found = pairs(src, tgt, &nn, params.max_distance);
     let n = found.len();
     let rmse = if n > 0 {
         (found.iter().map(|f| f.2).sum::<f64>() / n as f64).sqrt()

@@ -144,6 +144,17 @@ impl Tree {
         best.items[0]
     }
 
+    /// [`Tree::nearest_one`] from a known candidate: point `hint` (index `hint_index`) bounds
+    /// the search from the start. The same result (ties still to the lowest index, since
+    /// every point within the bound is still offered), usually with fewer boxes visited
+    /// when the hint is near, as after a small move (ICP's previous nearest point).
+    pub fn nearest_one_from(&self, q: &Point, hint: &Point, hint_index: u32) -> (f32, u32) {
+        let mut best = Best::new(1);
+        best.offer(dist2(hint, q), hint_index);
+        self.search(0, q, &mut best);
+        best.items[0]
+    }
+
     /// The `k` nearest points of `q` as `(squared distance, index)`, sorted.
     pub fn nearest(&self, q: &Point, k: usize) -> Vec<(f32, u32)> {
         let k = k.min(self.len());
@@ -471,6 +482,33 @@ mod tests {
                 assert!((dist[qi * 5 + k] - all[k].sqrt()).abs() < 1e-5);
             }
         }
+    }
+
+    #[test]
+    fn a_hint_changes_no_nearest_point() {
+        // A lattice (ties) and random points; hints near, far, tied and exact.
+        let mut rng = SplitMix64::new(4);
+        let lattice: Vec<Point> = (0..3000)
+            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % 12) as f32))
+            .collect();
+        let random: Vec<Point> = (0..3000)
+            .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
+            .collect();
+        for pts in [lattice, random] {
+            let tree = Tree::new(&pts).unwrap();
+            for _ in 0..400 {
+                let q = [0, 1, 2].map(|_| rng.uniform() as f32 * 14.0 - 1.0);
+                let want = tree.nearest_one(&q);
+                let h = (rng.next_u64() % pts.len() as u64) as u32;
+                assert_eq!(tree.nearest_one_from(&q, &pts[h as usize], h), want);
+                let j = want.1;
+                assert_eq!(tree.nearest_one_from(&q, &pts[j as usize], j), want);
+            }
+        }
+        // Every point the same: the hint's index does not win over a lower one.
+        let same = vec![[1.0f32, 2.0, 3.0]; 100];
+        let tree = Tree::new(&same).unwrap();
+        assert_eq!(tree.nearest_one_from(&[0.0; 3], &same[57], 57).1, 0);
     }
 
     #[test]
