@@ -47,34 +47,36 @@ fn to_rigid(t: &Transform) -> Rigid {
     }
 }
 
-/// The nearest target `(squared distance, index)` of every source point moved by `t`,
-/// each search starting from that point's previous nearest target when there is one.
+/// The nearest target `(squared distance, index)` within `max_d` of every source point
+/// moved by `t` (`None` beyond it), each search bounded by `max_d` and started from the
+/// point's previous nearest target when it had one.
 fn nearest(
     src: &[Point],
     tree: &Tree,
     tgt: &[Point],
     t: &Transform,
-    prev: &[(f32, u32)],
-) -> Vec<(f32, u32)> {
+    max_d: f64,
+    prev: &[Option<(f32, u32)>],
+) -> Vec<Option<(f32, u32)>> {
+    let max_sq = (max_d * max_d) as f32;
     src.par_iter()
         .enumerate()
         .map(|(i, p)| {
-            let q = apply(t, p);
-            match prev.get(i) {
-                Some(&(_, j)) => tree.nearest_one_from(&q, &tgt[j as usize], j),
-                None => tree.nearest_one(&q),
-            }
+            let hint = prev
+                .get(i)
+                .copied()
+                .flatten()
+                .map(|(_, j)| (&tgt[j as usize], j));
+            tree.nearest_one_within(&apply(t, p), max_sq, hint)
         })
         .collect()
 }
 
-/// Pairs (source point, its nearest target, squared distance) within `max_d`.
-fn pairs(src: &[Point], tgt: &[Point], nn: &[(f32, u32)], max_d: f64) -> Vec<(Point, Point, f64)> {
-    let max_sq = (max_d * max_d) as f32;
+/// Pairs (source point, its nearest target, squared distance) of the points with one.
+fn pairs(src: &[Point], tgt: &[Point], nn: &[Option<(f32, u32)>]) -> Vec<(Point, Point, f64)> {
     src.iter()
         .zip(nn)
-        .filter(|(_, &(d2, _))| d2 <= max_sq)
-        .map(|(p, &(d2, j))| (*p, tgt[j as usize], d2 as f64))
+        .filter_map(|(p, n)| n.map(|(d2, j)| (*p, tgt[j as usize], d2 as f64)))
         .collect()
 }
 
@@ -110,8 +112,8 @@ pub fn icp(
     let mut iterations = 0;
     let mut nn = Vec::new();
     for _ in 0..params.max_iterations {
-        nn = nearest(src, &tree, tgt, &t, &nn);
-        let found = pairs(src, tgt, &nn, params.max_distance);
+        nn = nearest(src, &tree, tgt, &t, params.max_distance, &nn);
+        let found = pairs(src, tgt, &nn);
         let p: Vec<Vector3<f64>> = found
             .iter()
             .map(|(a, _, _)| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64))
@@ -129,8 +131,8 @@ pub fn icp(
             break;
         }
     }
-    nn = nearest(src, &tree, tgt, &t, &nn);
-    let found = pairs(src, tgt, &nn, params.max_distance);
+    nn = nearest(src, &tree, tgt, &t, params.max_distance, &nn);
+    let found = pairs(src, tgt, &nn);
     let n = found.len();
     let rmse = if n > 0 {
         (found.iter().map(|f| f.2).sum::<f64>() / n as f64).sqrt()

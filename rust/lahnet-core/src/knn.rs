@@ -144,15 +144,24 @@ impl Tree {
         best.items[0]
     }
 
-    /// [`Tree::nearest_one`] from a known candidate: point `hint` (index `hint_index`) bounds
-    /// the search from the start. The same result (ties still to the lowest index, since
-    /// every point within the bound is still offered), usually with fewer boxes visited
-    /// when the hint is near, as after a small move (ICP's previous nearest point).
-    pub fn nearest_one_from(&self, q: &Point, hint: &Point, hint_index: u32) -> (f32, u32) {
+    /// The nearest point of `q` within squared distance `max_sq` (inclusive), or `None`:
+    /// what [`Tree::nearest_one`] gives whenever that lies within the bound. The bound
+    /// prunes the search from the start, and so does `hint` (a point and its index, such
+    /// as ICP's previous nearest point after a small move) when it is nearer; every point
+    /// within the bound is still offered, so ties still go to the lowest index.
+    pub fn nearest_one_within(
+        &self,
+        q: &Point,
+        max_sq: f32,
+        hint: Option<(&Point, u32)>,
+    ) -> Option<(f32, u32)> {
         let mut best = Best::new(1);
-        best.offer(dist2(hint, q), hint_index);
+        best.offer(max_sq, u32::MAX); // a sentinel: indices are below u32::MAX
+        if let Some((p, i)) = hint {
+            best.offer(dist2(p, q), i);
+        }
         self.search(0, q, &mut best);
-        best.items[0]
+        Some(best.items[0]).filter(|b| b.1 != u32::MAX)
     }
 
     /// The `k` nearest points of `q` as `(squared distance, index)`, sorted.
@@ -485,7 +494,7 @@ mod tests {
     }
 
     #[test]
-    fn a_hint_changes_no_nearest_point() {
+    fn a_bound_and_a_hint_change_no_nearest_point() {
         // A lattice (ties) and random points; hints near, far, tied and exact.
         let mut rng = SplitMix64::new(4);
         let lattice: Vec<Point> = (0..3000)
@@ -498,17 +507,27 @@ mod tests {
             let tree = Tree::new(&pts).unwrap();
             for _ in 0..400 {
                 let q = [0, 1, 2].map(|_| rng.uniform() as f32 * 14.0 - 1.0);
-                let want = tree.nearest_one(&q);
+                let all = tree.nearest_one(&q);
                 let h = (rng.next_u64() % pts.len() as u64) as u32;
-                assert_eq!(tree.nearest_one_from(&q, &pts[h as usize], h), want);
-                let j = want.1;
-                assert_eq!(tree.nearest_one_from(&q, &pts[j as usize], j), want);
+                for max_sq in [0.0, 0.25, 1.0, all.0, 4.0, f32::INFINITY] {
+                    let want = Some(all).filter(|a| a.0 <= max_sq);
+                    let (j, far) = (all.1, &pts[h as usize]);
+                    assert_eq!(tree.nearest_one_within(&q, max_sq, None), want);
+                    assert_eq!(tree.nearest_one_within(&q, max_sq, Some((far, h))), want);
+                    let near = Some((&pts[j as usize], j));
+                    assert_eq!(tree.nearest_one_within(&q, max_sq, near), want);
+                }
             }
         }
         // Every point the same: the hint's index does not win over a lower one.
         let same = vec![[1.0f32, 2.0, 3.0]; 100];
         let tree = Tree::new(&same).unwrap();
-        assert_eq!(tree.nearest_one_from(&[0.0; 3], &same[57], 57).1, 0);
+        let hint = Some((&same[57], 57));
+        assert_eq!(
+            tree.nearest_one_within(&[0.0; 3], 100.0, hint),
+            Some((14.0, 0))
+        );
+        assert_eq!(tree.nearest_one_within(&[0.0; 3], 13.0, hint), None);
     }
 
     #[test]
