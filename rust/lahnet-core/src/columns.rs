@@ -1,13 +1,14 @@
 //! A voxel set sorted by `(x, y, z)` and cut into `(x, y)` columns, and the neighbourhood
-//! sweeps that run on it: the occupancy mask of the first convolution and the stride-1
-//! kernel maps.
+//! sweeps that run on it: the occupancy mask of the first convolution, and the neighbour
+//! tables of the stride-1 and stride-2 kernel maps.
 //!
 //! A voxel's neighbours at `(dx, dy, ·)` all lie in one column, and the columns within
 //! `r` of a column in `x` and `y` are, for each `dx`, one run of consecutive columns. So a
 //! block of columns, taken in order, finds its neighbouring columns with `k` cursors that
 //! only move forward, and reads each neighbouring column's `z` run with a pointer that only
 //! moves forward too: no hash probe at all, where a hash table needs one per voxel and
-//! offset (`k³` random reads per voxel).
+//! offset (`k³` random reads per voxel). The occupancy mask reads a neighbouring column's
+//! `dz` bits off a per-column bitmap instead, where the columns are dense enough in `z`.
 
 use crate::error::{invalid, Result};
 use crate::kernel_map::{occupancy_words, split_ranges, Coord, COORD_RANGE};
@@ -54,10 +55,12 @@ impl Columns {
             .windows(2)
             .find(|w| coords[w[0] as usize] == coords[w[1] as usize])
         {
-            let (a, b) = (w[0].min(w[1]), w[0].max(w[1]));
+            // The two lowest rows holding that voxel, whatever order the sort left them in.
+            let c = coords[w[0] as usize];
+            let mut rows = (0..n).filter(|&i| coords[i] == c);
+            let (a, b) = (rows.next().unwrap_or(0), rows.next().unwrap_or(0));
             return invalid(format!(
-                "voxel coordinates must be unique: rows {a} and {b} are both {:?}",
-                coords[a as usize]
+                "voxel coordinates must be unique: rows {a} and {b} are both {c:?}"
             ));
         }
         let mut rank = vec![0u32; n];

@@ -642,6 +642,18 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("rows 0 and 2"), "{e}");
+        // Three copies among many voxels: the two lowest rows, on any thread count.
+        let mut c = cloud(5000, 40, 10);
+        c[1] = c[4000];
+        c[4] = c[4000];
+        for threads in [1, 4] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let e = pool.install(|| Columns::new(&c).unwrap_err().to_string());
+            assert!(e.contains("rows 1 and 4 are both"), "{e}");
+        }
         assert!(Columns::new(&[[0, COORD_RANGE, 0]]).is_err());
         let none = Columns::new(&[]).unwrap();
         assert!(none.is_empty() && none.occupancy(3).is_empty());
