@@ -149,54 +149,68 @@ impl Columns {
     }
 
     /// For the output columns `c0..c1` of `self`, read from `inputs` at `scale · coordinate`
-    /// through a kernel of side `k`: calls `visit(q, base, at, zs, p)` for every output
-    /// voxel (sorted position `first + q`, scaled `z` = `at`) and every input column within
-    /// reach, with `zs` the input `z`s within `at ± k/2` (ascending; the first at sorted
-    /// position `p` of `inputs`) and `base` the weight slot of its `(dx, dy)` at `dz = -k/2`.
-    /// Per output voxel the columns come in slot order.
-    fn sweep(
+    /// through a kernel of side `k`: calls `visit(c, q0, base, nc)` for every output column
+    /// `c` (its first voxel at sorted position `first + q0`) and every input column `nc`
+    /// within reach, `base` being the weight slot of their `(dx, dy)` at `dz = -k/2`. Per
+    /// output column the input columns come in slot order.
+    #[inline(always)]
+    fn walk(
         &self,
         inputs: &Columns,
         scale: i32,
         (c0, c1): (usize, usize),
         k: usize,
-        mut visit: impl FnMut(usize, usize, i32, &[i32], usize),
+        mut visit: impl FnMut(usize, usize, usize, usize),
     ) {
         let r = (k / 2) as i32;
         let scaled = |[x, y]: [i32; 2]| [x * scale, y * scale];
         let mut cursors = inputs.cursors(scaled(self.heads[c0]), r);
         let mut near = Vec::with_capacity(k * k);
-        let first = self.starts[c0];
         for c in c0..c1 {
             inputs.near(scaled(self.heads[c]), r, &mut cursors, &mut near);
-            let run = self.run(c);
-            let q0 = self.starts[c] - first;
             for &[a, b, nc] in &near {
-                let other = inputs.run(nc);
-                let p0 = inputs.starts[nc];
-                let base = (a * k + b) * k;
-                let mut lo = 0;
-                for (q, &z) in run.iter().enumerate() {
-                    let at = z * scale;
-                    while lo < other.len() && other[lo] < at - r {
-                        lo += 1;
-                    }
-                    let mut hi = lo;
-                    while hi < other.len() && other[hi] <= at + r {
-                        hi += 1;
-                    }
-                    if hi > lo {
-                        visit(q0 + q, base, at, &other[lo..hi], p0 + lo);
-                    }
-                }
+                visit(c, self.starts[c] - self.starts[c0], (a * k + b) * k, nc);
             }
         }
+    }
+
+    /// [`Columns::walk`] down to the voxels: calls `visit(q, base, at, zs, p)` for every
+    /// output voxel (sorted position `first + q`, scaled `z` = `at`) and every input column
+    /// within reach that holds a voxel within `at ± k/2`, with `zs` those `z`s (ascending;
+    /// the first at sorted position `p` of `inputs`).
+    #[inline(always)]
+    fn sweep(
+        &self,
+        inputs: &Columns,
+        scale: i32,
+        block: (usize, usize),
+        k: usize,
+        mut visit: impl FnMut(usize, usize, i32, &[i32], usize),
+    ) {
+        let r = (k / 2) as i32;
+        self.walk(inputs, scale, block, k, |c, q0, base, nc| {
+            let (other, p0) = (inputs.run(nc), inputs.starts[nc]);
+            let mut lo = 0;
+            for (q, &z) in self.run(c).iter().enumerate() {
+                let at = z * scale;
+                while lo < other.len() && other[lo] < at - r {
+                    lo += 1;
+                }
+                let mut hi = lo;
+                while hi < other.len() && other[hi] <= at + r {
+                    hi += 1;
+                }
+                if hi > lo {
+                    visit(q0 + q, base, at, &other[lo..hi], p0 + lo);
+                }
+            }
+        });
     }
 
     /// The occupancy mask of kernel side `k` (see [`crate::kernel_map::occupancy`]), rows
     /// in voxel order.
     pub fn occupancy(&self, k: usize) -> Vec<u64> {
-        let words = occupancy_words(k);
+        let (words, r) = (occupancy_words(k), (k / 2) as i32);
         let blocks = self.blocks();
         let mut sorted = vec![0u64; self.len() * words];
         let mut parts = split_ranges(&mut sorted, &self.bounds(&blocks, words));
@@ -206,47 +220,24 @@ impl Columns {
             .par_iter_mut()
             .zip(blocks.par_iter())
             .for_each(|(out, &block)| match &zbits {
-                Some(z) => self.occupancy_bits(z, block, k, out),
-                None => self.occupancy_runs(block, k, out),
+                Some(bits) => self.occupancy_bits(bits, block, k, out),
+                // Columns too sparse for bitmaps: from the merge of the sorted runs.
+                None => self.sweep(self, 1, block, k, |q, base, at, zs, _| {
+                    let mask = zs.iter().fold(0u64, |m, &z| m | 1 << (z - at + r));
+                    or_slots(&mut out[q * words..(q + 1) * words], base, mask, k);
+                }),
             });
         self.to_voxel_order(&sorted, words)
     }
 
-    /// The occupancy rows of a block from the columns' bitmaps: per voxel and neighbouring
-    /// column, the column's `dz` bits are one shifted read.
-    fn occupancy_bits(&self, zbits: &ZBits, (c0, c1): (usize, usize), k: usize, out: &mut [u64]) {
+    /// A block's occupancy rows from the columns' bitmaps: per voxel and neighbouring
+    /// column, the column's `dz` bits in one read.
+    fn occupancy_bits(&self, bits: &ZBits, block: (usize, usize), k: usize, out: &mut [u64]) {
         let (words, r) = (occupancy_words(k), (k / 2) as i32);
-        let mut cursors = self.cursors(self.heads[c0], r);
-        let mut near = Vec::with_capacity(k * k);
-        let first = self.starts[c0];
-        for c in c0..c1 {
-            self.near(self.heads[c], r, &mut cursors, &mut near);
-            let q0 = self.starts[c] - first;
-            for &[a, b, nc] in &near {
-                let base = (a * k + b) * k;
-                let (w0, shift) = (base / 64, base % 64);
-                for (q, &z) in self.run(c).iter().enumerate() {
-                    let mask = zbits.window(nc, z - r, k);
-                    let row = &mut out[(q0 + q) * words..(q0 + q + 1) * words];
-                    row[w0] |= mask << shift;
-                    if shift + k > 64 {
-                        row[w0 + 1] |= mask >> (64 - shift);
-                    }
-                }
-            }
-        }
-    }
-
-    /// The same rows by merging the sorted `z` runs (for columns too sparse for bitmaps).
-    fn occupancy_runs(&self, block: (usize, usize), k: usize, out: &mut [u64]) {
-        let (words, r) = (occupancy_words(k), (k / 2) as i32);
-        self.sweep(self, 1, block, k, |q, base, at, zs, _| {
-            // The column's dz bits are consecutive slots: one mask, one or two words.
-            let mask = zs.iter().fold(0u64, |m, &z| m | 1 << (z - at + r));
-            let (w, shift) = (q * words + base / 64, base % 64);
-            out[w] |= mask << shift;
-            if shift + k > 64 {
-                out[w + 1] |= mask >> (64 - shift);
+        self.walk(self, 1, block, k, |c, q0, base, nc| {
+            let rows = out[q0 * words..].chunks_exact_mut(words);
+            for (row, &z) in rows.zip(self.run(c)) {
+                or_slots(row, base, bits.window(nc, z - r, k), k);
             }
         });
     }
@@ -286,6 +277,17 @@ impl Columns {
     }
 }
 
+/// ORs `mask` (`k` bits: a column's `dz` run, consecutive slots) into a mask row at slot
+/// `base`: one word, or two where the run crosses a word boundary.
+#[inline(always)]
+fn or_slots(row: &mut [u64], base: usize, mask: u64, k: usize) {
+    let (w, shift) = (base / 64, base % 64);
+    row[w] |= mask << shift;
+    if shift + k > 64 {
+        row[w + 1] |= mask >> (64 - shift);
+    }
+}
+
 /// Spare bits on either side of a column's bitmap: a kernel window (at most 15 bits) that
 /// reaches the column starts and ends within them.
 const PAD: i32 = 16;
@@ -305,7 +307,7 @@ impl ZBits {
     fn new(cols: &Columns) -> Option<Self> {
         let n = cols.heads.len();
         let (mut at, mut base, mut top) = (
-            Vec::with_capacity(n + 1),
+            Vec::with_capacity(n),
             Vec::with_capacity(n),
             Vec::with_capacity(n),
         );
@@ -321,7 +323,6 @@ impl ZBits {
                 return None;
             }
         }
-        at.push(total);
         let mut words = vec![0u64; total];
         for c in 0..n {
             for &z in cols.run(c) {

@@ -14,7 +14,7 @@
 //! Pairs are grouped by offset (CSR), and within an offset ordered by output voxel, so the
 //! maps are the same whatever the thread count.
 
-pub use crate::columns::Columns;
+use crate::columns::Columns;
 use crate::error::{invalid, Result};
 use rayon::prelude::*;
 
@@ -135,7 +135,8 @@ pub fn kernel_offsets(kernel_size: usize) -> Result<Vec<Coord>> {
     Ok(out)
 }
 
-/// Output `j` reads input `scale·out[j] + d` for every offset `d` present in `table`.
+/// Output `j` reads input `scale·out[j] + d` for every offset `d` present in `table`: a
+/// neighbour table by hash probes, then the map [`from_table`] builds from it.
 fn build(
     table: &CoordTable,
     n_in: usize,
@@ -144,58 +145,21 @@ fn build(
     scale: i32,
     kernel_size: usize,
 ) -> KernelMap {
-    let k = offsets.len();
-    // Per chunk of outputs, per offset, the pairs found: merged in chunk order below.
-    let chunks: Vec<Vec<Vec<[u32; 2]>>> = out
-        .par_chunks(CHUNK)
-        .enumerate()
-        .map(|(ci, chunk)| {
-            let mut local = vec![Vec::new(); k];
-            for (jj, c) in chunk.iter().enumerate() {
-                let j = (ci * CHUNK + jj) as u32;
-                let base = [c[0] * scale, c[1] * scale, c[2] * scale];
-                for (slot, d) in local.iter_mut().zip(offsets) {
-                    let q = [base[0] + d[0], base[1] + d[1], base[2] + d[2]];
-                    if let Some(i) = table.get(&q) {
-                        slot.push([i, j]);
-                    }
-                }
-            }
-            local
-        })
-        .collect();
-    let mut ptr = vec![0usize; k + 1];
-    for o in 0..k {
-        ptr[o + 1] = ptr[o] + chunks.iter().map(|c| c[o].len()).sum::<usize>();
-    }
-    let total = ptr[k];
-    let mut input = vec![0u32; total];
-    let mut output = vec![0u32; total];
-    // Each offset's range is written by one task, chunks in order.
-    let mut in_parts = split_ranges(&mut input, &ptr);
-    let mut out_parts = split_ranges(&mut output, &ptr);
-    in_parts
-        .par_iter_mut()
-        .zip(out_parts.par_iter_mut())
-        .enumerate()
-        .for_each(|(o, (ins, outs))| {
-            let mut at = 0;
-            for c in &chunks {
-                for &[i, j] in &c[o] {
-                    ins[at] = i;
-                    outs[at] = j;
-                    at += 1;
-                }
+    let mut found = vec![EMPTY; out.len() * offsets.len()];
+    found
+        .par_chunks_mut(offsets.len())
+        .zip(out.par_iter())
+        .for_each(|(row, c)| {
+            for (slot, d) in row.iter_mut().zip(offsets) {
+                let q = [
+                    c[0] * scale + d[0],
+                    c[1] * scale + d[1],
+                    c[2] * scale + d[2],
+                ];
+                *slot = table.get(&q).unwrap_or(EMPTY);
             }
         });
-    KernelMap {
-        kernel_size,
-        input,
-        output,
-        ptr,
-        n_in,
-        n_out: out.len(),
-    }
+    from_table(n_in, kernel_size, &found, None)
 }
 
 /// `buf` cut at the offsets `ptr` (ascending, from 0 to `buf.len()`): one mutable slice
@@ -211,14 +175,15 @@ pub(crate) fn split_ranges<'a, T>(buf: &'a mut [T], ptr: &[usize]) -> Vec<&'a mu
     parts
 }
 
-/// The map of a neighbour table: row `rank[j]` of `table` (`k³` entries) holds, per
-/// offset, the input that output `j` reads, or `EMPTY`. Counted per chunk of outputs, then
-/// each chunk writes its pairs straight into its place in every offset's range.
-fn from_table(n_in: usize, kernel_size: usize, table: &[u32], rank: &[u32]) -> KernelMap {
+/// The map of a neighbour table: row `rank[j]` of `table` (row `j` without `rank`; `k³`
+/// entries) holds, per offset, the input that output `j` reads, or `EMPTY`. Counted per
+/// chunk of outputs, then each chunk writes its pairs straight into its place in every
+/// offset's range. The table holds `k³` entries per output while the map is built.
+fn from_table(n_in: usize, kernel_size: usize, table: &[u32], rank: Option<&[u32]>) -> KernelMap {
     let k = kernel_size.pow(3);
-    let n_out = rank.len();
+    let n_out = table.len() / k;
     let row = |j: usize| {
-        let s = rank[j] as usize * k;
+        let s = rank.map_or(j, |r| r[j] as usize) * k;
         &table[s..s + k]
     };
     let rows = |ci: usize| ci * CHUNK..((ci + 1) * CHUNK).min(n_out);
@@ -339,7 +304,7 @@ pub fn submanifold_columns(columns: &Columns, kernel_size: usize) -> Result<Kern
         columns.len(),
         kernel_size,
         &table,
-        &columns.rank,
+        Some(&columns.rank),
     ))
 }
 
@@ -347,7 +312,7 @@ pub fn submanifold_columns(columns: &Columns, kernel_size: usize) -> Result<Kern
 /// `fine`, or any voxel set), both sorted into columns: the same map as [`strided`].
 pub fn strided_columns(fine: &Columns, coarse: &Columns) -> KernelMap {
     let table = coarse.neighbours_table(fine, 2, 3);
-    from_table(fine.len(), 3, &table, &coarse.rank)
+    from_table(fine.len(), 3, &table, Some(&coarse.rank))
 }
 
 /// One cloud's kernel map as int64 vectors (the binding's form): pairs grouped by offset.

@@ -728,6 +728,15 @@ fn best_exact(a: &[f32], side: &Features, candidates: impl Iterator<Item = u32>)
     })
 }
 
+/// The exact nearest of every row's filter candidates `(approximate distance, target)`.
+fn rescore_rows(src: &Features, tgt: &Features, cands: &[Vec<(f32, u32)>]) -> Vec<(f32, u32)> {
+    cands
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| best_exact(src.row(i), tgt, c.iter().map(|&(_, j)| j)))
+        .collect()
+}
+
 /// Exact nearest neighbours in both directions through the filter; `None` when the
 /// features are too large for its error bound.
 fn nearest_both_filtered(src: &Features, tgt: &Features) -> Option<NearestBoth> {
@@ -761,11 +770,7 @@ fn nearest_both_filtered_on(path: Path, src: &Features, tgt: &Features) -> Optio
             a.extend(b);
             a
         });
-    let rows: Vec<(f32, u32)> = row_cands
-        .par_iter()
-        .enumerate()
-        .map(|(i, c)| best_exact(src.row(i), tgt, c.iter().map(|&(_, j)| j)))
-        .collect();
+    let rows = rescore_rows(src, tgt, &row_cands);
     let mut seen: Vec<(u32, u32)> = seen
         .into_par_iter()
         .filter(|&(j, _, d)| d <= mins.get(j as usize) + f.eps2)

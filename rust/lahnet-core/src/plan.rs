@@ -8,9 +8,10 @@
 //! first convolution (FCGF's `conv1`, kernel 7 indoors, on a constant input), optionally
 //! its pair map; and the LSH windows where transformers run.
 
+use crate::columns::Columns;
 use crate::error::{invalid, Result};
 use crate::kernel_map::{
-    downsample, kernel_offsets, strided_columns, submanifold, submanifold_columns, Columns, Coord,
+    downsample, kernel_offsets, strided_columns, submanifold, submanifold_columns, Coord,
     CoordTable, KernelMap,
 };
 use crate::windows::{check_window_size, partition, PartitionParams};
@@ -88,6 +89,7 @@ fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
     if coords.is_empty() {
         return invalid("cannot plan an empty cloud: it has no voxels");
     }
+    kernel_offsets(params.conv1_kernel)?; // checks the conv1 kernel size
     if params.levels == 0 || params.levels > MAX_LEVELS {
         return invalid(format!(
             "levels must be in [1, {MAX_LEVELS}], got {}",
@@ -109,8 +111,7 @@ fn check(coords: &[Coord], params: &PlanParams) -> Result<()> {
 /// Builds the plan of one voxelised cloud (unique integer voxel coordinates).
 pub fn plan(coords: Vec<Coord>, params: &PlanParams) -> Result<Plan> {
     check(coords.as_slice(), params)?;
-    kernel_offsets(params.conv1_kernel)?; // checks the size
-                                          // Level 0 sorted into columns once: its occupancy mask and its 3³ map both sweep them.
+    // Level 0 sorted into columns once: its occupancy mask and its 3³ map both sweep them.
     let columns0 = Columns::new(&coords)?;
     // The occupancy mask and the level hierarchy are independent: built side by side.
     let (occ, built) = rayon::join(

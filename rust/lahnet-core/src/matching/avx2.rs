@@ -9,7 +9,7 @@
 //! sum as on every other path: the results are the brute-force nearest neighbours, ties to
 //! the lowest index.
 
-use super::{best_exact, index_or_zero, Features, Filter, Seen, SharedMin, SlabScan, BLOCK};
+use super::{index_or_zero, rescore_rows, Features, Filter, Seen, SharedMin, SlabScan, BLOCK};
 use rayon::prelude::*;
 
 /// Source rows per register tile.
@@ -45,14 +45,10 @@ pub(super) fn nearest_rows(src: &Features, tgt: &Features) -> Option<Vec<(u32, f
         // SAFETY: `available` checked AVX2 and FMA.
         unsafe { filter_tiles(src, &f, start..start + out.len(), None, &mut unused, out) }
     });
+    let rows = rescore_rows(src, tgt, &cands);
     Some(
-        cands
-            .par_iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let (d, j) = best_exact(src.row(i), tgt, c.iter().map(|&(_, j)| j));
-                (index_or_zero(j), d)
-            })
+        rows.into_iter()
+            .map(|(d, j)| (index_or_zero(j), d))
             .collect(),
     )
 }
