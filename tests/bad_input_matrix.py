@@ -14,7 +14,9 @@ A crash shows as a "start" line without its outcome.
 
 from __future__ import annotations
 
+import atexit
 import json
+import shutil
 import signal
 import sys
 import tempfile
@@ -243,6 +245,7 @@ def cases() -> Iterator[tuple[str, Callable[[], Any], bool]]:
 
 def _file_cases() -> Iterator[tuple[str, Callable[[], Any], bool]]:
     tmp = Path(tempfile.mkdtemp(prefix="lahnet-bad-"))
+    atexit.register(shutil.rmtree, tmp, ignore_errors=True)  # the thunks read it until exit
     pcd_head = (
         "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {n}\nHEIGHT 1\n"
         "POINTS {n}\nDATA {mode}\n"

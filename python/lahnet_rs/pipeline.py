@@ -7,6 +7,7 @@ mutual nearest features (Rust) -> RANSAC (Rust) -> optional point-to-point ICP (
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -293,6 +294,31 @@ def resolve_model(model: Any, device: Any = None) -> Any:
     raise TypeError(f"model must be 'default', a path or a LAHNet, got {type(model).__name__}")
 
 
+def _model_for_inference(model: Any, device: Any) -> Any:
+    """:func:`resolve_model` for ``register``: ``"default"`` and saved paths are loaded once
+    per process and reused while their files are unchanged (a call loaded the bundled
+    weights and folded their batch norm again each time: about 65 ms, a third of a
+    3DMatch pair's registration). Inference never changes the model, so sharing it is safe;
+    training loads its own (:func:`resolve_model`)."""
+    if not isinstance(model, str | Path):
+        return resolve_model(model, device)
+    from .model.lahnet import _base
+
+    base = WEIGHTS / "default" if model == "default" else _base(model)
+    try:
+        config = base.with_suffix(".json").read_bytes()
+        w = base.with_suffix(".safetensors").stat()
+    except (OSError, ValueError):
+        return resolve_model(model, device)  # it reports the missing or unreadable file
+    stamp = (config, w.st_mtime_ns, w.st_ctime_ns, w.st_size, w.st_ino)
+    return _cached_model(str(base.resolve()), stamp, model == "default", str(device))
+
+
+@functools.lru_cache(maxsize=4)
+def _cached_model(base: str, _stamp: tuple[Any, ...], default: bool, device: str) -> Any:
+    return resolve_model("default" if default else base, None if device == "None" else device)
+
+
 def register(
     source: Any,
     target: Any,
@@ -378,7 +404,7 @@ def register(
         free_space_rivals,
         yaw_candidates,
     )
-    net = resolve_model(model, device)
+    net = _model_for_inference(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
     one = _OneWay(
