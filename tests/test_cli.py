@@ -39,8 +39,9 @@ def test_version_and_entry_point():
         main(["--help"])
 
 
-def test_core_and_help_do_not_import_torch():
-    """The geometry / estimation API and ``lahnet --help`` work without loading torch."""
+def test_core_help_and_cpu_registration_do_not_import_torch():
+    """The geometry / estimation API, ``lahnet --help``, the config and ``register`` with
+    the bundled (convolution-only) weights on the CPU work without loading torch."""
     code = (
         "import sys, numpy as np, lahnet_rs as lr\n"
         "p = np.random.default_rng(0).uniform(size=(300, 3)).astype(np.float32)\n"
@@ -52,7 +53,12 @@ def test_core_and_help_do_not_import_torch():
         "except SystemExit:\n"
         "    pass\n"
         "assert 'torch' not in sys.modules, 'torch was imported'\n"
-        "assert lr.LAHNetConfig().out_channels == 32 and 'torch' in sys.modules\n"
+        "assert lr.LAHNetConfig().out_channels == 32\n"
+        "room = lr.data.synthetic_room(40_000, seed=1)\n"
+        "reg = lr.register(room, room + 0.3)\n"
+        "assert np.abs(reg.transform[:3, 3] - 0.3).max() < 0.02, reg.transform\n"
+        "assert 'torch' not in sys.modules, 'register imported torch'\n"
+        "assert lr.LAHNet is not None and 'torch' in sys.modules\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

@@ -72,7 +72,7 @@ def demo(args: argparse.Namespace) -> int:
     print(
         f"{len(reg.correspondences)} correspondences, inlier ratio {reg.inlier_ratio:.3f}; "
         + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
-        + f" (model and torch loaded before, in {1e3 * load_s:.0f} ms)"
+        + f" (model loaded before, in {1e3 * load_s:.0f} ms)"
     )
     print(
         "the library's own verdict (without the ground truth): "
@@ -228,7 +228,7 @@ def register_command(args: argparse.Namespace) -> int:
             "cloud in the other sensor's observed free space (the fewest among its rivals)"
         )
     print(
-        f"timings: model and torch loaded in {1e3 * load_s:.0f} ms; registration "
+        f"timings: model loaded in {1e3 * load_s:.0f} ms; registration "
         + ", ".join(f"{k} {1e3 * v:.0f} ms" for k, v in reg.timings.items())
     )
     return 0
@@ -332,12 +332,13 @@ def train_command(args: argparse.Namespace) -> int:
 
 
 def _load_model(weights: Any, device: Any) -> tuple[Any, float]:
-    """The model and the seconds it took to load: the first load imports torch, which
-    the registration's own timings should not count."""
-    from .pipeline import resolve_model
+    """The model and the seconds it took to load (for the CPU without transformers the
+    torch-free ConvNet; else the torch model, whose first load imports torch), which the
+    registration's own timings should not count."""
+    from .pipeline import _model_for_inference
 
     t = time.perf_counter()
-    net = resolve_model(weights, device)
+    net = _model_for_inference(weights, device)
     return net, time.perf_counter() - t
 
 

@@ -261,27 +261,31 @@ def model_voxel_size(model: Any, fallback: float = 0.025) -> float:
     JSON alone for a path; ``fallback`` when the config does not say."""
     import json
 
-    from .model import LAHNet
-    from .model.lahnet import _base
+    from .model.config import model_base
 
-    if isinstance(model, LAHNet):
-        v = model.config.voxel_size
+    if not isinstance(model, str | Path):
+        v = getattr(getattr(model, "config", None), "voxel_size", None)  # LAHNet, ConvNet
     else:
-        path = WEIGHTS / "default" if isinstance(model, str) and model == "default" else model
+        path = WEIGHTS / "default" if model == "default" else model
         try:
-            v = json.loads(_base(path).with_suffix(".json").read_text())["config"]["voxel_size"]
+            v = json.loads(model_base(path).with_suffix(".json").read_text())["config"][
+                "voxel_size"
+            ]
         except (OSError, ValueError, KeyError, TypeError):
             v = None  # resolve_model reports unreadable files
     return float(v) if v else fallback
 
 
 def resolve_model(model: Any, device: Any = None) -> Any:
-    """``"default"`` (the bundled weights), a path saved by ``LAHNet.save``, or a model."""
-    from .model import LAHNet, load_model
+    """``"default"`` (the bundled weights), a path saved by ``LAHNet.save`` (both loaded as
+    the torch ``LAHNet``), or a model (``LAHNet`` or ``ConvNet``) as it is."""
+    from .model.engine import ConvNet
 
-    if isinstance(model, LAHNet):
+    if isinstance(model, ConvNet):
         return model
     if isinstance(model, str) and model == "default":
+        from .model import load_model
+
         path = WEIGHTS / "default.safetensors"
         if not path.is_file():
             raise ValueError(
@@ -290,33 +294,55 @@ def resolve_model(model: Any, device: Any = None) -> Any:
             )
         return load_model(path, device=device)
     if isinstance(model, str | Path):
+        from .model import load_model
+
         return load_model(model, device=device)
-    raise TypeError(f"model must be 'default', a path or a LAHNet, got {type(model).__name__}")
+    from .model import LAHNet
+
+    if isinstance(model, LAHNet):
+        return model
+    raise TypeError(
+        f"model must be 'default', a path, a LAHNet or a ConvNet, got {type(model).__name__}"
+    )
 
 
 def _model_for_inference(model: Any, device: Any) -> Any:
-    """:func:`resolve_model` for ``register``: ``"default"`` and saved paths are loaded once
-    per process and reused while their files are unchanged (a call loaded the bundled
-    weights and folded their batch norm again each time: about 65 ms, a third of a
-    3DMatch pair's registration). Inference never changes the model, so sharing it is safe;
-    training loads its own (:func:`resolve_model`)."""
+    """The network ``register`` describes with: a given model as it is; ``"default"`` or a
+    saved path loaded once per process and reused while its files are unchanged (a call
+    loaded the bundled weights and folded their batch norm again each time: about 65 ms, a
+    third of a 3DMatch pair's registration). A convolution-only model for the CPU loads as
+    the torch-free :class:`~lahnet_rs.model.engine.ConvNet`, so registering never imports
+    torch; others as :func:`resolve_model`'s ``LAHNet``. Inference never changes the model,
+    so sharing it is safe; training loads its own (:func:`resolve_model`)."""
     if not isinstance(model, str | Path):
         return resolve_model(model, device)
-    from .model.lahnet import _base
+    from .model.config import model_base
 
-    base = WEIGHTS / "default" if model == "default" else _base(model)
+    base = WEIGHTS / "default" if model == "default" else model_base(model)
     try:
         config = base.with_suffix(".json").read_bytes()
         w = base.with_suffix(".safetensors").stat()
     except (OSError, ValueError):
         return resolve_model(model, device)  # it reports the missing or unreadable file
     stamp = (config, w.st_mtime_ns, w.st_ctime_ns, w.st_size, w.st_ino)
-    return _cached_model(str(base.resolve()), stamp, model == "default", str(device))
+    return _cached_model(str(base.resolve()), stamp, model == "default", _device_name(device))
+
+
+def _device_name(device: Any) -> str | None:
+    if device is None or isinstance(device, str):
+        return device
+    return str(device)  # a torch.device
 
 
 @functools.lru_cache(maxsize=4)
-def _cached_model(base: str, _stamp: tuple[Any, ...], default: bool, device: str) -> Any:
-    return resolve_model("default" if default else base, None if device == "None" else device)
+def _cached_model(base: str, _stamp: tuple[Any, ...], default: bool, device: str | None) -> Any:
+    from .model.config import read_config
+    from .model.engine import ConvNet
+
+    path = "default" if default else base
+    if device in (None, "cpu") and ConvNet.supports(read_config(base)[0]):
+        return ConvNet.load(base)
+    return resolve_model(path, device)
 
 
 def register(

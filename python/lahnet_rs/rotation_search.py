@@ -243,27 +243,22 @@ def _features(
     the target is described once beside each copy (its plan built once). Without one,
     every copy shares one description, and ``described`` (the target's voxels and
     features from an earlier call) is used instead of describing it again."""
-    import torch
-
     from .geometry import voxelize
-    from .model.fold import inference_model, inference_threads
-    from .model.plan import collate_plans
+    from .model.describe import describe_plans
 
-    net = inference_model(model)
     n = len(sources)
-    reuse = described is not None and net.it is None
+    partnered = getattr(model, "it", None) is not None
+    reuse = described is not None and not partnered
     pts, plans = [], []
     for p in sources if reuse else [*sources, target]:
         coords, index = voxelize(p, voxel_size)
         pts.append(p[index])
         plans.append(model.plan(coords))
     pairs: list[tuple[int, int]] = []
-    if net.it is not None:  # one target per copy: plans [s_0 .. s_n-1, t x n]
+    if partnered:  # one target per copy: plans [s_0 .. s_n-1, t x n]
         plans += [plans[-1]] * (n - 1)
         pairs = [(i, n + i) for i in range(n)]
-    with torch.inference_mode(), inference_threads(net):
-        batch = collate_plans(plans, net.device)
-        feats = [f.float().cpu().numpy() for f in batch.split(net.forward_batch(batch, pairs))]
+    feats = describe_plans(model, plans, pairs)
     if reuse:
         tp, tf = described
         return pts, feats, tp, [tf] * n
@@ -599,11 +594,12 @@ def search(
     features depend on the partner) instead of describing and levelling again: the same
     result, less work."""
     from ._validate import as_device
-    from .model import extract_features
+    from .model.describe import extract_features
+    from .model.engine import ConvNet
     from .up import leveling
 
     if device is not None:
-        model = model.to(as_device(device))
+        model = model.to(device if isinstance(model, ConvNet) else as_device(device))
     check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_candidates)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline

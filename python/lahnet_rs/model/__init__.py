@@ -1,24 +1,40 @@
-"""The LAHNet descriptor network: sparse convolutions, geometry plans, transformers."""
+"""The LAHNet descriptor network: sparse convolutions, geometry plans, transformers.
 
-from .attention import GroupTransformer, InteractionTransformer
-from .backbone import ResUNet
-from .lahnet import LAHNet, LAHNetConfig, extract_features, load_model
-from .plan import BatchPlan, GeometryPlan, KernelMap, collate_plans, geometry_plan
-from .sparse import SparseConv, sparse_conv
+Names resolve on first access (PEP 562): the plan, the config and the CPU inference engine
+(:mod:`.engine`) load without torch, the torch network on first use of one of its names.
+"""
 
-__all__ = [
-    "BatchPlan",
-    "GeometryPlan",
-    "GroupTransformer",
-    "InteractionTransformer",
-    "KernelMap",
-    "LAHNet",
-    "LAHNetConfig",
-    "ResUNet",
-    "SparseConv",
-    "collate_plans",
-    "extract_features",
-    "geometry_plan",
-    "load_model",
-    "sparse_conv",
-]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_WHERE = {
+    "BatchPlan": "plan",
+    "GeometryPlan": "plan",
+    "KernelMap": "plan",
+    "collate_plans": "plan",
+    "geometry_plan": "plan",
+    "LAHNetConfig": "config",
+    "ConvNet": "engine",
+    "GroupTransformer": "attention",
+    "InteractionTransformer": "attention",
+    "ResUNet": "backbone",
+    "LAHNet": "lahnet",
+    "extract_features": "describe",
+    "load_model": "lahnet",
+    "SparseConv": "sparse",
+    "sparse_conv": "sparse",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    raise AttributeError(f"module 'lahnet_rs.model' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_WHERE))

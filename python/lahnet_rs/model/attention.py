@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .config import ATTENTION_LOGITS, PARTNER_RULES
 from .plan import BatchPlan, BatchWindows
 
 #: Scale of the positional encoding's input: offsets from the window centroid in voxels of
@@ -57,11 +58,6 @@ def record_attention(
             record.append(float(norm.mean()))
 
 
-#: Attention logits: ``dot`` = ``q kᵀ / sqrt(d)`` (the paper's); ``cosine`` = cosine of q
-#: and k times a learned per-head scale (Swin Transformer V2's scaled cosine attention):
-#: the logits start at a useful magnitude instead of near zero, so attention can leave
-#: uniform before the zero-initialised output projection has grown.
-ATTENTION_LOGITS = ("dot", "cosine")
 #: Start and cap of the cosine logits' scale (Swin V2: 10 and 100).
 COSINE_SCALE_INIT, COSINE_SCALE_MAX = 10.0, 100.0
 
@@ -200,12 +196,7 @@ class GroupTransformer(nn.Module):
         return scatter_windows(x, o, windows)
 
 
-#: How the Interaction Transformer pairs windows: ``argmax`` of ``G_p G_q^T`` (the paper's
-#: eq. 5; max-pooled post-ReLU features, so large-norm windows win every row: hubs),
-#: ``cosine`` (rows normalised first), ``dual_softmax`` (cosine scores through a softmax
-#: over rows times one over columns, temperature 0.1: a window popular with every row
-#: scores low, as in GeoTransformer's and LoFTR's matching).
-PARTNER_RULES = ("argmax", "cosine", "dual_softmax")
+#: The dual softmax's temperature (config.PARTNER_RULES).
 DUAL_SOFTMAX_TEMPERATURE = 0.1
 
 

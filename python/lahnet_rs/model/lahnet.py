@@ -5,159 +5,23 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
-from .._validate import as_device, integer, known_keys
-from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, SCHEMES, voxelize
-from .attention import ATTENTION_LOGITS, PARTNER_RULES, GroupTransformer, InteractionTransformer
+from .._validate import as_device
+from .attention import GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
+from .config import FORMAT, LAHNetConfig, model_base, read_config
+from .describe import extract_features
 from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
 
-FORMAT = "lahnet-model/1"
-
-# Limits of every integer config value: generous for real networks, small enough that no
-# value can make a layer, a window or an attention matrix too large to allocate.
-_LIMITS: dict[str, tuple[int, int]] = {
-    "in_channels": (1, 64),
-    "out_channels": (1, 1024),
-    "channels": (1, 4096),
-    "tr_channels": (1, 4096),
-    "conv1_kernel": (1, 15),
-    "gt_levels": (0, 3),
-    "gt_windows": (1, 4096),
-    "gt_heads": (1, 64),
-    "gt_head_dims": (1, 1024),
-    "cwn": (0, 64),
-    "it_window": (1, 4096),
-    "it_heads": (1, 64),
-    "it_head_dim": (1, 1024),
-    "ffn_ratio": (1, 16),
-    "bins": (2, MAX_BINS),
-    "rounds": (1, MAX_ROUNDS),
-    "seed": (0, (1 << 64) - 1),
-}
-_TUPLES = ("channels", "tr_channels", "gt_levels", "gt_windows", "gt_heads", "gt_head_dims")
-_INTS = tuple(k for k in _LIMITS if k not in _TUPLES)
-_BOOLS = (
-    "normalize",
-    "group_transformer",
-    "interaction_transformer",
-    "positional_encoding",
-    "zero_init_residual",
-)
-
-
-def _int_in(name: str, v: Any) -> int:
-    lo, hi = _LIMITS[name]
-    return integer(v, f"LAHNet config {name}", minimum=lo, maximum=hi)
-
-
-@dataclass
-class LAHNetConfig:
-    """The network's hyper-parameters; defaults are the paper's (FCGF backbone, indoors)."""
-
-    in_channels: int = 1
-    out_channels: int = 32
-    channels: tuple[int, int, int, int] = (32, 64, 128, 256)
-    tr_channels: tuple[int, int, int, int] = (64, 64, 64, 128)
-    conv1_kernel: int = 7
-    bn_momentum: float = 0.05
-    normalize: bool = True
-    group_transformer: bool = True
-    interaction_transformer: bool = True
-    #: Group Transformers: levels (strides 2 and 8: the 64- and 256-channel stages), window
-    #: sizes, heads and head widths (paper: M = [128, 64], heads [2, 4] x [32, 64]).
-    gt_levels: tuple[int, ...] = (1, 3)
-    gt_windows: tuple[int, ...] = (128, 64)
-    gt_heads: tuple[int, ...] = (2, 4)
-    gt_head_dims: tuple[int, ...] = (32, 64)
-    cwn: int = 2
-    it_window: int = 32
-    #: How IT windows find their partner (``attention.PARTNER_RULES``; "argmax" = the
-    #: paper's eq. 5).
-    it_partner: str = "argmax"
-    #: Attention logits of both transformers (``attention.ATTENTION_LOGITS``; "dot" = the
-    #: paper's scaled dot product).
-    attention: str = "dot"
-    it_heads: int = 4
-    it_head_dim: int = 128
-    ffn_ratio: int = 2
-    positional_encoding: bool = True
-    #: Zero the last layer of every transformer residual branch (attention output, FFN out):
-    #: the network starts as exactly its FCGF backbone and phases attention in. With random
-    #: branches, window averaging at initialisation pulled the features of whole windows
-    #: together and training stalled in the collapsed "hub" phase (docs/training.md).
-    zero_init_residual: bool = True
-    scheme: str = DEFAULT_SCHEME
-    bins: int = 64
-    rounds: int = 4
-    seed: int = 0
-    #: The voxel size (m) the weights were trained at; ``register``/``evaluate`` default to
-    #: it (None: untrained, 2.5 cm indoors).
-    voxel_size: float | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        # A model file is input: every value is checked against limits before any layer or
-        # window is allocated from it (a huge window size would abort the process).
-        for name in _TUPLES:
-            v = getattr(self, name)
-            if not isinstance(v, (tuple, list)):
-                raise TypeError(f"LAHNet config {name} must be a list, got {type(v).__name__}")
-            setattr(self, name, tuple(_int_in(name, x) for x in v))
-        for name in _INTS:
-            setattr(self, name, _int_in(name, getattr(self, name)))
-        for name in _BOOLS:
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"LAHNet config {name} must be true or false")
-        for name in ("channels", "tr_channels"):
-            if len(getattr(self, name)) != 4:
-                raise ValueError(f"LAHNet config {name} must hold 4 values (one per level)")
-        n = len(self.gt_levels)
-        if not (len(self.gt_windows) == len(self.gt_heads) == len(self.gt_head_dims) == n):
-            raise ValueError("gt_levels, gt_windows, gt_heads, gt_head_dims must match in length")
-        if self.bins % 2:
-            raise ValueError(f"LAHNet config bins must be even, got {self.bins}")
-        if self.it_partner not in PARTNER_RULES:
-            raise ValueError(
-                f"LAHNet config it_partner must be one of {PARTNER_RULES}, got {self.it_partner!r}"
-            )
-        if self.attention not in ATTENTION_LOGITS:
-            raise ValueError(
-                f"LAHNet config attention must be one of {ATTENTION_LOGITS}, got {self.attention!r}"
-            )
-        if self.scheme not in SCHEMES:
-            raise ValueError(f"LAHNet config scheme must be one of {SCHEMES}, got {self.scheme!r}")
-        m = self.bn_momentum
-        if isinstance(m, bool) or not isinstance(m, (int, float)) or not 0 <= m <= 1:
-            raise ValueError(f"LAHNet config bn_momentum must be in [0, 1], got {m!r}")
-        v = self.voxel_size
-        if v is not None and (
-            isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v < 1e3
-        ):
-            raise ValueError(f"LAHNet config voxel_size must be a positive size in m, got {v!r}")
-        if not isinstance(self.extra, dict):
-            raise TypeError("LAHNet config extra must be a mapping")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> LAHNetConfig:
-        known_keys(cls, d, "LAHNet config")
-        return cls(**d)
-
-    @property
-    def window_specs(self) -> list[tuple[int, int]]:
-        specs = []
-        if self.group_transformer:
-            specs += list(zip(self.gt_levels, self.gt_windows, strict=True))
-        if self.interaction_transformer:
-            specs.append((3, self.it_window))
-        return list(dict.fromkeys(specs))
+# Re-exported: the config and its format lived here before config.py.
+__all__ = ["FORMAT", "LAHNet", "LAHNetConfig", "extract_features", "load_model"]
+_base = model_base
 
 
 class LAHNet(nn.Module):
@@ -310,34 +174,17 @@ class LAHNet(nn.Module):
         return base.with_suffix(".safetensors")
 
 
-def _base(path: str | Path) -> Path:
-    p = Path(path)
-    return p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
-
-
 def load_model(path: str | Path, *, device: torch.device | str | None = None) -> LAHNet:
     """Loads a model saved by :meth:`LAHNet.save` (safetensors + JSON, no pickle), in
     eval mode."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    base = _base(path)
-    cfg_path, w_path = base.with_suffix(".json"), base.with_suffix(".safetensors")
-    for p in (cfg_path, w_path):
-        if not p.is_file():
-            raise ValueError(f"model file not found: {p}")
+    config, w_path = read_config(path)
     try:
-        meta = json.loads(cfg_path.read_text())
-    except (json.JSONDecodeError, RecursionError, UnicodeDecodeError) as e:
-        raise ValueError(f"{cfg_path} is not valid JSON: {e}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{cfg_path} is not a lahnet model config (format {FORMAT!r})")
-    if not isinstance(meta.get("config"), dict):
-        raise ValueError(f"{cfg_path} has no config mapping")
-    try:
-        model = LAHNet(LAHNetConfig.from_dict(meta["config"]))
+        model = LAHNet(config)
     except (TypeError, ValueError) as e:
-        raise ValueError(f"{cfg_path}: {e}") from None
+        raise ValueError(f"{w_path.with_suffix('.json')}: {e}") from None
     try:
         state = load_file(str(w_path))
     except (SafetensorError, OSError) as e:
@@ -357,36 +204,3 @@ def load_model(path: str | Path, *, device: torch.device | str | None = None) ->
             f"{unexpected[:5]}"
         )
     return model.to(as_device(device)).eval()
-
-
-@torch.inference_mode()
-def extract_features(
-    model: LAHNet,
-    source: Any,
-    target: Any,
-    *,
-    voxel_size: float = 0.025,
-    device: torch.device | str | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Voxelises both clouds, builds their plans and runs the model under
-    ``torch.inference_mode``, batch norm folded into the convolutions (:mod:`.fold`).
-
-    Returns ``(src_voxels, src_feats, tgt_voxels, tgt_feats)`` as numpy: the kept points
-    (K, 3) float32 (first point of each voxel) and their (K, 32) float32 features.
-    """
-    from .._validate import as_points
-
-    if device is not None:
-        model = model.to(as_device(device))
-    pts = []
-    plans = []
-    for cloud in (source, target):
-        p = as_points(cloud)
-        coords, index = voxelize(p, voxel_size)
-        pts.append(p[index])
-        plans.append(model.plan(coords))
-    from .fold import inference_model, inference_threads
-
-    with inference_threads(model):
-        fp, fq = inference_model(model)(plans[0], plans[1])
-    return pts[0], fp.float().cpu().numpy(), pts[1], fq.float().cpu().numpy()

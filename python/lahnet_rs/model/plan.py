@@ -11,15 +11,17 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-import torch
 
 from .. import _native
 from .._validate import as_device, integer
 from ..geometry import DEFAULT_SCHEME, MAX_BINS, MAX_ROUNDS, MAX_WINDOW_SIZE, SCHEMES
+
+if TYPE_CHECKING:  # torch is imported where a torch form is built (CPU inference needs none)
+    import torch
 
 I64 = npt.NDArray[np.int64]
 
@@ -59,6 +61,7 @@ class KernelMap:
 
     def to(self, device: torch.device | str) -> KernelMap:
         """The map with torch index tensors on ``device``."""
+        import torch
 
         def conv(a: Any) -> torch.Tensor:
             return (torch.from_numpy(a) if isinstance(a, np.ndarray) else a).to(device)
@@ -167,6 +170,8 @@ class Occupancy:
 
     def dense(self, dtype: torch.dtype) -> torch.Tensor:
         """(N, k^3) 0/1 matrix (the torch path; bits past the last offset dropped)."""
+        import torch
+
         if sys.byteorder != "little":  # words as they are: 64 shifts per word
             shifts = torch.arange(64, device=self.bits.device)
             words = (self.bits.unsqueeze(-1) >> shifts) & 1
@@ -220,29 +225,35 @@ class BatchPlan:
         return [x[p[b] : p[b + 1]] for b in range(self.num_clouds)]
 
 
-def _cat_maps(
-    maps: Sequence[KernelMap], in_ptr: Sequence[int], out_ptr: Sequence[int], device: torch.device
-) -> KernelMap:
+def cat_maps(maps: Sequence[KernelMap], in_ptr: Sequence[int], out_ptr: Sequence[int]) -> KernelMap:
+    """Several clouds' maps of one convolution as one map (numpy indices), each cloud's
+    voxels offset by its start ``in_ptr`` / ``out_ptr``."""
     if len(maps) == 1:
-        return maps[0].to(device)
+        return maps[0]
     # Offset k holds every cloud's pairs of k in cloud order (so outputs stay sorted within
     # an offset, as per cloud): a parallel copy in Rust, no sort.
     cat_in, cat_out, ptr = _native.cat_kernel_maps(
-        [m.input for m in maps],
-        [m.output for m in maps],
+        [np.asarray(m.input) for m in maps],
+        [np.asarray(m.output) for m in maps],
         [np.asarray(m.ptr, np.int64) for m in maps],
         [int(v) for v in in_ptr[:-1]],
         [int(v) for v in out_ptr[:-1]],
     )
     return KernelMap(
         kernel_size=maps[0].kernel_size,
-        input=torch.from_numpy(cat_in).to(device),
-        output=torch.from_numpy(cat_out).to(device),
+        input=cat_in,
+        output=cat_out,
         ptr=tuple(ptr.tolist()),
         n_in=int(in_ptr[-1]),
         n_out=int(out_ptr[-1]),
         submanifold=maps[0].submanifold,
     )
+
+
+def _cat_maps(
+    maps: Sequence[KernelMap], in_ptr: Sequence[int], out_ptr: Sequence[int], device: torch.device
+) -> KernelMap:
+    return cat_maps(maps, in_ptr, out_ptr).to(device)
 
 
 def _offsets(sizes: Sequence[int]) -> tuple[int, ...]:
@@ -253,6 +264,8 @@ def collate_plans(
     plans: Sequence[GeometryPlan], device: torch.device | str | None = None
 ) -> BatchPlan:
     """Concatenates plans (the same levels and window specs) into one batch on ``device``."""
+    import torch
+
     if not plans:
         raise ValueError("collate_plans needs at least one plan")
     dev = as_device(device)
