@@ -65,8 +65,8 @@ def test_engine_equals_the_torch_network(clouds, cfg) -> None:
     for g, w in zip(got, want, strict=True):
         assert g.dtype == np.float32 and g.flags.c_contiguous
         np.testing.assert_allclose(g, w, atol=1e-5, rtol=1e-5)
-    one = ConvNet.from_model(m).describe(plans[1:2])[0]  # a cloud alone, to rounding
-    np.testing.assert_allclose(one, got[1], atol=1e-6)
+    one = ConvNet.from_model(m).describe(plans[1:2])[0]  # a cloud alone: the same bits
+    np.testing.assert_array_equal(one, got[1])
 
 
 def test_load_reads_the_saved_files_and_the_bundled_weights(tmp_path: Path, clouds) -> None:

@@ -62,8 +62,10 @@ class ConvNet:
         get = _Tensors(tensors, _shapes(config))
         self._enc = [_stage(get, f"backbone.enc.{i}") for i in range(4)]
         self._dec = [_stage(get, f"backbone.dec.{i}", transpose=True) for i in range(3)]
-        self._head = np.ascontiguousarray(get("backbone.head.weight").T)
-        self._final = np.ascontiguousarray(get("backbone.final.weight").T)
+        # The 1x1 layers as one-offset convolutions: each row's sum then runs in the same
+        # order whatever the batch (numpy's GEMM rounds a row by where it falls in a tile).
+        self._head = np.ascontiguousarray(get("backbone.head.weight").T[None])
+        self._final = np.ascontiguousarray(get("backbone.final.weight").T[None])
         self._final_bias = get("backbone.final.bias")
         get.check_all_used()
 
@@ -137,8 +139,9 @@ class ConvNet:
             if i > 0:
                 x = np.concatenate([x, skips[level + 1]], axis=1)
             x = np.maximum(_run_stage(stage, x, batch.down[level], batch.sub3[level]), 0)
-        x = np.maximum(np.concatenate([x, skips[0]], axis=1) @ self._head, 0)
-        x = x @ self._final + self._final_bias
+        x = np.concatenate([x, skips[0]], axis=1)
+        x = np.maximum(_native.conv_apply(x, self._head, batch.rows), 0)
+        x = _native.conv_apply(x, self._final, batch.rows) + self._final_bias
         if self.config.normalize:
             x = x / np.maximum(np.sqrt(np.einsum("ij,ij->i", x, x)), 1e-12)[:, None]
         x = np.ascontiguousarray(x, dtype=np.float32)
@@ -152,6 +155,10 @@ class _Batch:
         levels = plans[0].num_levels
         ptr = [_offsets([len(p.coords[lv]) for p in plans]) for lv in range(levels)]
         self.ptr = ptr[0]
+        rows = np.arange(self.ptr[-1], dtype=np.int64)
+        self.rows = _native.conv_map(
+            rows, rows, np.array([0, len(rows)], np.int64), *[len(rows)] * 2
+        )
         self.occupancy = np.concatenate([p.occupancy for p in plans]).view(np.uint64)
         self.sub3 = [
             _rust(cat_maps([p.sub3[lv] for p in plans], ptr[lv], ptr[lv])) for lv in range(levels)
