@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Installs the wheel from dist/ into a fresh virtual environment and uses it with no Rust
 # toolchain on PATH, from outside the repository: import, partition, RANSAC, and `register`
-# of a generated pair with the bundled weights. The venv sees this machine's site-packages
-# (--system-site-packages) only so that torch is not downloaded again; the test asserts that
-# lahnet_rs itself is imported from the venv's copy of the wheel.
+# of a generated pair with the bundled weights, which must not import torch (an optional
+# dependency). The venv sees this machine's site-packages (--system-site-packages) only so
+# that the dependencies are not downloaded again; the test asserts that lahnet_rs itself is
+# imported from the venv's copy of the wheel.
 #   bash scripts/wheel_smoke.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,6 +38,7 @@ reg = lr.register(room, room @ t[:3, :3].T + t[:3, 3], seed=0)
 err = lr.metrics.rre(reg.transform, t), lr.metrics.rte(reg.transform, t)
 print(f"wheel smoke: register RRE {err[0]:.2f} deg, RTE {err[1]:.3f} m, reliable {reg.reliable}")
 assert err[0] < 5 and err[1] < 0.1
+assert "torch" not in sys.modules, "register imported torch"
 PY
 PATH="$venv/bin:/usr/bin:/bin" "$venv/bin/lahnet" --help >/dev/null
 # the documentation ships in the wheel, figures included

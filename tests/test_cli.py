@@ -39,6 +39,29 @@ def test_version_and_entry_point():
         main(["--help"])
 
 
+def test_without_torch_registration_works_and_the_rest_says_what_to_install(tmp_path):
+    """torch is optional: with it missing, register with the bundled weights works, and the
+    torch network and `lahnet train` fail with the extra to install."""
+    code = (
+        "import sys\n"
+        "sys.modules['torch'] = None  # import torch now fails as if it were not installed\n"
+        "import numpy as np, lahnet_rs as lr\n"
+        "from lahnet_rs.cli import main\n"
+        "room = lr.data.synthetic_room(40_000, seed=1)\n"
+        "assert np.abs(lr.register(room, room + 0.3).transform[:3, 3] - 0.3).max() < 0.02\n"
+        "try:\n"
+        "    lr.LAHNet\n"
+        "    raise SystemExit('LAHNet without torch')\n"
+        "except ModuleNotFoundError as e:\n"
+        "    assert e.name == 'torch' and \"lahnet-rs[torch]\" in str(e), e\n"
+        f"assert main(['train', '--out', {str(tmp_path / 'run')!r}]) == 2\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "lahnet: error: this command needs PyTorch" in r.stderr
+    assert "lahnet-rs[torch]" in r.stderr
+
+
 def test_core_help_and_cpu_registration_do_not_import_torch():
     """The geometry / estimation API, ``lahnet --help``, the config and ``register`` with
     the bundled (convolution-only) weights on the CPU work without loading torch."""

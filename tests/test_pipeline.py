@@ -98,19 +98,19 @@ def test_register_defaults_to_the_models_voxel_size(tmp_path: Path, tiny_model) 
 def test_register_loads_a_saved_model_once_until_its_files_change(
     tmp_path: Path, tiny_model
 ) -> None:
-    from lahnet_rs.pipeline import _model_for_inference
+    from lahnet_rs.pipeline import model_for_inference
 
-    assert _model_for_inference("default", None) is _model_for_inference("default", None)
+    assert model_for_inference("default", None) is model_for_inference("default", None)
     lr.LAHNet(**tiny_model, voxel_size=0.12).save(tmp_path / "m")
-    first = _model_for_inference(str(tmp_path / "m"), None)
-    assert _model_for_inference(tmp_path / "m.safetensors", None) is first
+    first = model_for_inference(str(tmp_path / "m"), None)
+    assert model_for_inference(tmp_path / "m.safetensors", None) is first
     lr.LAHNet(**tiny_model, voxel_size=0.13).save(tmp_path / "m")  # rewritten in place
-    again = _model_for_inference(str(tmp_path / "m"), None)
+    again = model_for_inference(str(tmp_path / "m"), None)
     assert again is not first and again.config.voxel_size == 0.13
     model = lr.LAHNet(**tiny_model)
-    assert _model_for_inference(model, None) is model
+    assert model_for_inference(model, None) is model
     with pytest.raises(ValueError, match="not found"):
-        _model_for_inference(str(tmp_path / "gone"), None)
+        model_for_inference(str(tmp_path / "gone"), None)
 
 
 def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:

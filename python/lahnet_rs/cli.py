@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
+from ._torch import HINT
 from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
@@ -335,10 +336,10 @@ def _load_model(weights: Any, device: Any) -> tuple[Any, float]:
     """The model and the seconds it took to load (for the CPU without transformers the
     torch-free ConvNet; else the torch model, whose first load imports torch), which the
     registration's own timings should not count."""
-    from .pipeline import _model_for_inference
+    from .pipeline import model_for_inference
 
     t = time.perf_counter()
-    net = _model_for_inference(weights, device)
+    net = model_for_inference(weights, device)
     return net, time.perf_counter() - t
 
 
@@ -614,6 +615,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, TypeError, OSError) as e:
         print(f"lahnet: error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:
+        if e.name != "torch":
+            raise
+        why = str(e) if HINT in str(e) else f"this command needs PyTorch, not installed: {HINT}"
+        print(f"lahnet: error: {why}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("lahnet: interrupted", file=sys.stderr)

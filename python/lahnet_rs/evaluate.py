@@ -278,9 +278,9 @@ class Features:
         self.cfg = cfg
         self.model = None
         if cfg.method == "lahnet":
-            from .pipeline import resolve_model
+            from .pipeline import model_for_inference
 
-            self.model = resolve_model(cfg.weights, cfg.device)
+            self.model = model_for_inference(cfg.weights, cfg.device)
 
     def __call__(self, src: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, ...]:
         v = float(self.cfg.voxel_size)
@@ -588,10 +588,10 @@ def weights_digest(weights: str) -> str | None:
     retrained is another model, whose numbers must not be mixed with the old ones."""
     import hashlib
 
-    from .model.lahnet import _base
+    from .model.config import model_base
     from .pipeline import WEIGHTS
 
-    base = WEIGHTS / "default" if weights == "default" else _base(weights)
+    base = WEIGHTS / "default" if weights == "default" else model_base(weights)
     h = hashlib.sha256()
     for suffix in (".json", ".safetensors"):
         path = base.with_suffix(suffix)

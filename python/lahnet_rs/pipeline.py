@@ -306,7 +306,7 @@ def resolve_model(model: Any, device: Any = None) -> Any:
     )
 
 
-def _model_for_inference(model: Any, device: Any) -> Any:
+def model_for_inference(model: Any, device: Any) -> Any:
     """The network ``register`` describes with: a given model as it is; ``"default"`` or a
     saved path loaded once per process and reused while its files are unchanged (a call
     loaded the bundled weights and folded their batch norm again each time: about 65 ms, a
@@ -430,7 +430,7 @@ def register(
         free_space_rivals,
         yaw_candidates,
     )
-    net = _model_for_inference(model, device)
+    net = model_for_inference(model, device)
     size = model_voxel_size(net) if voxel_size is None else voxel_size
     size = positive_float(size, "voxel_size")
     one = _OneWay(

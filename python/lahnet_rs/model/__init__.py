@@ -6,8 +6,9 @@ Names resolve on first access (PEP 562): the plan, the config and the CPU infere
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
+
+from .._torch import import_module
 
 _WHERE = {
     "BatchPlan": "plan",
@@ -32,7 +33,7 @@ __all__ = sorted(_WHERE)
 
 def __getattr__(name: str) -> Any:
     if name in _WHERE:
-        return getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+        return getattr(import_module(f".{_WHERE[name]}", __name__, f"lahnet_rs.{name}"), name)
     raise AttributeError(f"module 'lahnet_rs.model' has no attribute {name!r}")
 
 
