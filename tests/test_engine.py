@@ -147,3 +147,41 @@ def test_bad_weights_and_uses_are_refused(tmp_path: Path, clouds) -> None:
         net.to("cuda")
     with pytest.raises(ValueError, match="at least one plan"):
         net.describe([])
+
+
+def test_two_grids_average_each_points_features_over_both_voxels(clouds) -> None:
+    """grids=2: a kept point's feature is the unit mean of its voxel's feature and of the
+    feature of the voxel holding it in the grid offset by half a voxel (a dictionary
+    reference); the points are those of one grid; other counts are refused."""
+    from lahnet_rs.model.describe import describe_clouds
+
+    m = ConvNet.from_model(trained_like(5, clouds))
+    v = 0.08
+    a, b = clouds[0], clouds[1]
+    (pa, pb), (fa, fb) = describe_clouds(m, [a, b], v, grids=2)
+    (qa, qb), (ga, gb) = describe_clouds(m, [a, b], v, grids=1)
+    np.testing.assert_array_equal(pa, qa)
+    np.testing.assert_array_equal(pb, qb)
+    for cloud, kept, plain, got in ((a, pa, ga, fa), (b, pb, gb, fb)):
+        shifted = cloud + np.float32(v / 2)
+        coords, _ = lr.voxelize(shifted, v)
+        other = m.describe([m.plan(coords)])[0]
+        row = {tuple(c): i for i, c in enumerate(coords.tolist())}
+        keys = np.floor((kept + np.float32(v / 2)).astype(np.float64) / v).astype(int)
+        want = plain + other[[row[tuple(k)] for k in keys.tolist()]]
+        want /= np.linalg.norm(want, axis=1, keepdims=True)
+        np.testing.assert_allclose(got, want, atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1, atol=1e-5)
+        assert not np.allclose(got, plain, atol=1e-3)
+    _, sf, _, tf = lr.extract_features(m, a, b, voxel_size=v, grids=2)
+    np.testing.assert_array_equal(sf, fa)
+    np.testing.assert_array_equal(tf, fb)
+    for bad in (0, 3, True, "2"):
+        with pytest.raises(ValueError, match="grids"):
+            describe_clouds(m, [a], v, grids=bad)
+    with pytest.raises(ValueError, match="grids"):
+        lr.register(a, b, model=m, voxel_size=v, grids=3)
+    from lahnet_rs.evaluate import EvalConfig
+
+    with pytest.raises(ValueError, match="grids"):
+        EvalConfig(benchmark="3DMatch", data_root=".", out="unused", grids=0)

@@ -18,10 +18,12 @@ from .data.synthetic import synthetic_room
 from .geometry import DEFAULT_SCHEME, SCHEMES, partition, voxel_downsample
 from .ransac import ESTIMATORS
 from .rotation_search import (
+    DEFAULT_GRIDS,
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
     DEFAULT_YAW_CANDIDATES,
+    GRIDS,
     REGISTER_SC2_SAMPLE,
     SCORERS,
     YAW_CANDIDATES,
@@ -355,6 +357,7 @@ def _search_options(args: argparse.Namespace) -> dict[str, Any]:
         "free_space_rivals": args.free_space_rivals,
         "yaw_candidates": args.yaw_candidates,
         "sc2_sample": args.sc2_sample,
+        "grids": args.grids,
     }
 
 
@@ -387,6 +390,14 @@ def _search_args(
         "registered fewer dev-val pairs); the grid with those snapped in (snapped); the grid "
         "yaws nearest those first, the rest only when no confident estimate came of them "
         "(staged, the default: the grid's pairs, faster)",
+    )
+    p.add_argument(
+        "--grids",
+        type=int,
+        choices=GRIDS,
+        default=DEFAULT_GRIDS,
+        help="voxel grids every feature is averaged over: 1, or 2 (also the grid offset by "
+        "half a voxel on every axis)",
     )
     p.add_argument(
         "--reorient",

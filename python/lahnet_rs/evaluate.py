@@ -34,10 +34,12 @@ from .correspond import mutual_matches, top_k_matches, two_way_matches
 from .metrics import kitti_success, rmse_3dmatch, rre, rte
 from .ransac import estimator, ransac
 from .rotation_search import (
+    DEFAULT_GRIDS,
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
     DEFAULT_YAW_CANDIDATES,
+    check_grids,
     check_options,
     search,
 )
@@ -88,6 +90,8 @@ class EvalConfig:
     shortcut: bool = True  # keep an unturned source that already agrees (rotation_search)
     # grid | walls | snapped | staged: the search's yaws (rotation_search.py, yaw.py)
     yaw_candidates: str = DEFAULT_YAW_CANDIDATES
+    # voxel grids every description averages its features over (model/describe.py)
+    grids: int = DEFAULT_GRIDS
     # sc2's sampled first passes in the search (rotation_search.search; 0: the full
     # estimator, the protocol's; register's default is REGISTER_SC2_SAMPLE)
     sc2_sample: int = 0
@@ -147,6 +151,7 @@ class EvalConfig:
         integer(self.rotation_search, "rotation_search", minimum=1, maximum=360)
         integer(self.reorient, "reorient", minimum=0, maximum=10)
         integer(self.sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
+        check_grids(self.grids)
         if self.free_space_rivals is None:
             lahnet_indoor = self.method == "lahnet" and self.benchmark != "KITTI"
             self.free_space_rivals = self.free_space is True and lahnet_indoor
@@ -302,6 +307,7 @@ class Features:
             free_space_rivals=self.cfg.free_space_rivals,
             yaw_candidates=self.cfg.yaw_candidates,
             sc2_sample=self.cfg.sc2_sample,
+            grids=self.cfg.grids,
         )
         return r.src_points, r.src_features, r.tgt_points, r.tgt_features
 

@@ -24,6 +24,7 @@ from .ransac import RansacResult, Sc2Result, ransac
 from .ransac import estimator as get_estimator
 from .rotation_search import (
     CONFIDENT_SHARE,
+    DEFAULT_GRIDS,
     DEFAULT_REORIENT,
     DEFAULT_ROTATION_SEARCH,
     DEFAULT_SCORER,
@@ -32,6 +33,7 @@ from .rotation_search import (
     REGISTER_SC2_SAMPLE,
     Described,
     SearchResult,
+    check_grids,
     check_options,
     search,
     unturned,
@@ -369,6 +371,7 @@ def register(
     free_space_rivals: bool = False,
     sc2_sample: int = REGISTER_SC2_SAMPLE,
     yaw_candidates: str = DEFAULT_YAW_CANDIDATES,
+    grids: int = DEFAULT_GRIDS,
 ) -> Registration:
     """Registers ``source`` onto ``target`` (arrays, paths or Open3D point clouds).
 
@@ -413,7 +416,8 @@ def register(
     (faster, but fewer pairs registered); ``"snapped"`` the grid with those yaws in it
     (docs/evaluation.md, "Yaw prior" and "Staged yaw candidates"). The
     backward direction of ``two_sided`` reuses the forward search's descriptions of the
-    unturned clouds and their up estimates.
+    unturned clouds and their up estimates. ``grids=2`` averages every feature over the
+    voxel grid and the grid offset by half a voxel (docs/evaluation.md, "Two voxel grids").
     """
     t_all = time.perf_counter()
     src, tgt = as_cloud(source, "source"), as_cloud(target, "target")
@@ -452,6 +456,7 @@ def register(
         free_space_rivals=free_space_rivals,
         sc2_sample=sample,
         yaw_candidates=yaw_candidates,
+        grids=check_grids(grids),
     )
     reg, sv, tv, described = one(src, tgt)
     if two_sided and not reg.search_shortcut and reg.inlier_ratio < CONFIDENT_FORWARD:
@@ -499,6 +504,7 @@ class _OneWay:
     free_space_rivals: bool = False
     sc2_sample: int = 0
     yaw_candidates: str = DEFAULT_YAW_CANDIDATES
+    grids: int = 1
 
     def __call__(
         self,
@@ -532,6 +538,7 @@ class _OneWay:
             sc2_sample=self.sc2_sample,
             yaw_candidates=self.yaw_candidates,
             known=known,
+            grids=self.grids,
         )
         sv, sf, tv, tf = r.src_points, r.src_features, r.tgt_points, r.tgt_features
         yaw = None if r.yaws is None else r.yaws[r.index]

@@ -118,6 +118,10 @@ YAW_CANDIDATES = ("grid", "walls", "snapped", "staged")
 #: searched pair whose first stage is confident costs about half (docs/evaluation.md,
 #: "Staged yaw candidates").
 DEFAULT_YAW_CANDIDATES = "staged"
+#: Voxel grids a description averages its features over (``grids``; 1: one grid, 2: also
+#: the grid offset by half a voxel; :func:`lahnet_rs.model.describe.describe_clouds`).
+GRIDS = (1, 2)
+DEFAULT_GRIDS = 1
 #: A confident estimate: at least this share of its matches are its inliers. Then the staged
 #: search does not describe the rest of the grid, and two-sided ``register`` does not search
 #: the backward direction (``pipeline.CONFIDENT_FORWARD``). Wrong forward estimates of the
@@ -140,6 +144,12 @@ FREE_SPACE_SHARE = 0.5
 #: ``lr.sc2(alternatives=)``) into the running: a slide along a wall can be sc2's best fit of
 #: a right rotation, the right translation a runner-up (docs/evaluation.md, "Rivals").
 FREE_SPACE_ALTERNATIVES = 5
+
+
+def check_grids(grids: Any) -> int:
+    if isinstance(grids, bool) or grids not in GRIDS:
+        raise ValueError(f"grids must be one of {GRIDS}, got {grids!r}")
+    return int(grids)
 
 
 def check_options(
@@ -236,29 +246,26 @@ def _features(
     target: np.ndarray,
     voxel_size: float,
     described: tuple[np.ndarray, np.ndarray] | None = None,
+    grids: int = 1,
 ):
     """Voxels and features of every source copy and of the target, in one batch:
     ``(pts, feats, tp, tfs)`` with ``tfs[i]`` the target's features to match copy ``i``
     with. With an Interaction Transformer the target's features depend on its partner, so
     the target is described once beside each copy (its plan built once). Without one,
     every copy shares one description, and ``described`` (the target's voxels and
-    features from an earlier call) is used instead of describing it again."""
-    from .geometry import voxelize
-    from .model.describe import describe_plans
+    features from an earlier call) is used instead of describing it again. ``grids``:
+    features averaged over that many voxel grids (:func:`.model.describe.describe_clouds`)."""
+    from .model.describe import describe_clouds
 
     n = len(sources)
     partnered = getattr(model, "it", None) is not None
     reuse = described is not None and not partnered
-    pts, plans = [], []
-    for p in sources if reuse else [*sources, target]:
-        coords, index = voxelize(p, voxel_size)
-        pts.append(p[index])
-        plans.append(model.plan(coords))
+    clouds = list(sources) if reuse else [*sources, target]
     pairs: list[tuple[int, int]] = []
-    if partnered:  # one target per copy: plans [s_0 .. s_n-1, t x n]
-        plans += [plans[-1]] * (n - 1)
+    if partnered:  # one target per copy: clouds [s_0 .. s_n-1, t x n]
+        clouds += [target] * (n - 1)
         pairs = [(i, n + i) for i in range(n)]
-    feats = describe_plans(model, plans, pairs)
+    pts, feats = describe_clouds(model, clouds, voxel_size, pairs, grids)
     if reuse:
         tp, tf = described
         return pts, feats, tp, [tf] * n
@@ -386,6 +393,7 @@ def _shortcut(
     seed: int,
     sample: int = 0,
     known: tuple[Described | None, Described | None] = (None, None),
+    grids: int = 1,
 ) -> tuple[_Track, bool, np.ndarray, np.ndarray]:
     """The unturned source scored with sc2: ``(track, agrees, tp, tf)``, ``agrees`` when
     enough of its matches are inliers (``SHORTCUT_RATIO``); ``(tp, tf)`` the target's
@@ -397,7 +405,7 @@ def _shortcut(
         pts, feats, tp, tfs = [ks.points], [ks.features], kt.points, [kt.features]
     else:
         told = None if kt is None else (kt.points, kt.features)
-        pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size, described=told)
+        pts, feats, tp, tfs = _features(model, [src], tgt, voxel_size, told, grids)
     s = _score(
         pts[0],
         feats[0],
@@ -451,6 +459,7 @@ class _Again:
     scorer: str
     alternatives: int = 0
     sample: int = 0
+    grids: int = 1
     # Re-oriented copies by turn, and their full scores by (round, start, turn): a fallback's
     # grid stage that turns its winner as the first stage did reuses them.
     made: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
@@ -483,7 +492,7 @@ class _Again:
             return
         copies = [(self.src @ u.T).astype(np.float32) for u in new]
         p2, f2, _, tfs2 = _features(
-            self.model, copies, self.tgt, self.voxel_size, described=(self.tp, self.tf)
+            self.model, copies, self.tgt, self.voxel_size, (self.tp, self.tf), self.grids
         )
         for i, u in enumerate(new):
             self.made[u.tobytes()] = (p2[i], f2[i], tfs2[i])
@@ -537,6 +546,7 @@ def search(
     sc2_sample: int = 0,
     yaw_candidates: str = DEFAULT_YAW_CANDIDATES,
     known: tuple[Described | None, Described | None] | None = None,
+    grids: int = 1,
 ) -> SearchResult:
     """Describes ``source`` under ``steps`` yaw rotations (:func:`yaw_rotations`) and keeps
     the candidate with the most RANSAC inliers among the mutual matches of ``num_points``
@@ -592,7 +602,10 @@ def search(
     of the same clouds (``SearchResult.described``, in that search's roles), used where
     their voxels are exactly these clouds' (not with an Interaction Transformer, whose
     features depend on the partner) instead of describing and levelling again: the same
-    result, less work."""
+    result, less work (made with the same ``grids``).
+
+    ``grids``: every description averages its features over that many voxel grids (1 or
+    2; :func:`lahnet_rs.model.describe.describe_clouds`)."""
     from ._validate import as_device
     from .model.describe import extract_features
     from .model.engine import ConvNet
@@ -603,7 +616,7 @@ def search(
     check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_candidates)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline
-        sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size)
+        sp, sf, tp, tf = extract_features(model, source, target, voxel_size=voxel_size, grids=grids)
         return SearchResult(sp, sf, tp, tf, 0, [0])
     src, tgt, ti = _prepare(source, target, voxel_size, num_points, seed)
     d = 2 * voxel_size if distance is None else float(distance)
@@ -616,7 +629,7 @@ def search(
     sample = integer(sc2_sample, "sc2_sample", minimum=0, maximum=40_000)
     if shortcut and scorer == "sc2":
         track, agrees, tp, tf = _shortcut(
-            model, src, tgt, voxel_size, ti, num_points, d, seed, sample, (ks, kt)
+            model, src, tgt, voxel_size, ti, num_points, d, seed, sample, (ks, kt), grids
         )
         if agrees:  # kept as it is: re-orienting it halves register's speed for +1 IR point
             return _result(track, [track], tp, [track.scored.count], shortcut=True)
@@ -634,7 +647,7 @@ def search(
     alts = FREE_SPACE_ALTERNATIVES if free_space_rivals and scorer == "sc2" else 0
     tp, tf = (None, None) if described is None else described
     again = _Again(
-        model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer, alts, sample
+        model, src, tgt, voxel_size, tp, tf, ti, num_points, d, seed, scorer, alts, sample, grids
     )
     cands = _Candidates(again, rots)
     how = {"rounds": rounds, "free_space": free_space, "rivals": free_space_rivals}
@@ -716,7 +729,7 @@ class _Candidates:
             return
         copies = [(a.src @ self.rots[k].T).astype(np.float32) for k in new]
         told = None if a.tp is None else (a.tp, a.tf)
-        pts, feats, tp, tfs = _features(a.model, copies, a.tgt, a.voxel_size, told)
+        pts, feats, tp, tfs = _features(a.model, copies, a.tgt, a.voxel_size, told, a.grids)
         for i, k in enumerate(new):
             self.copies[k] = (pts[i], feats[i], tfs[i])
         if a.tp is None:  # the target's description (an Interaction T.'s: unused)
