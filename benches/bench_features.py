@@ -6,11 +6,12 @@ each sparse-convolution backend (the Rust CPU kernel and the torch reference pat
 
 On a real 3DMatch pair (7-scenes-redkitchen cloud_bin_0 / cloud_bin_1, 2.5 cm voxels):
 geometry-plan time (Rust, both clouds), forward time under ``no_grad`` (best of
-``--repeats``; batching included), inference time (``extract_features``' path: batch norm
-folded, ``inference_mode``), FES = inference seconds per voxel of the pair (the paper's
-s/point), peak resident memory, and forward + backward time of one training pair (train
-mode, a scalar loss on both outputs). Each configuration runs in its own process so peak
-memory is its own. Writes results/bench_features.json.
+``--repeats``; batching included), inference time (``extract_features``' path: the
+torch-free ConvNet for a convolution-only model on the Rust backend, else the torch
+network with batch norm folded under ``inference_mode``), FES = inference seconds per voxel
+of the pair (the paper's s/point), peak resident memory, and forward + backward time of
+one training pair (train mode, a scalar loss on both outputs). Each configuration runs in
+its own process so peak memory is its own. Writes results/bench_features.json.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> 
     import torch
 
     import lahnet_rs as lr
+    from lahnet_rs.model.describe import cpu_engine
     from lahnet_rs.model.fold import inference_model, inference_threads
 
     real = shared / "data" / "real" / "3dmatch_7-scenes-redkitchen"
@@ -71,8 +73,12 @@ def worker(name: str, shared: Path, repeats: int, voxel: float, device: str) -> 
 
     with torch.no_grad():
         fwd = best(model)
-    with torch.inference_mode(), inference_threads(model):
-        inf = best(inference_model(model))
+    engine = cpu_engine(model)  # what extract_features runs: the ConvNet where it can
+    if engine is not None:
+        inf = best(lambda a, b: engine.describe([a, b]))
+    else:
+        with torch.inference_mode(), inference_threads(model):
+            inf = best(inference_model(model))
     model.train()
     fb = math.inf
     for _ in range(repeats):

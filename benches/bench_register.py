@@ -37,14 +37,14 @@ def main() -> None:
     from lahnet_rs.data.threedmatch import ThreeDMatchBenchmark
     from lahnet_rs.evaluate import open3d_fpfh_ransac
     from lahnet_rs.metrics import rre, rte
-    from lahnet_rs.pipeline import model_voxel_size, resolve_model
+    from lahnet_rs.pipeline import model_for_inference, model_voxel_size
 
     torch.set_num_threads(args.threads)
     has_o3d = importlib.util.find_spec("open3d") is not None
     lr.set_num_threads(args.threads)
     real = args.shared / "data" / "real" / "3dmatch_7-scenes-redkitchen"
     bench = ThreeDMatchBenchmark(str(real.parent), "3DMatch", missing="skip")
-    model = resolve_model("default")
+    model = model_for_inference("default", None)  # what register loads
     v = model_voxel_size(model)
     ok = lambda t, gt: rre(t, gt) < 15 and rte(t, gt) < 0.3  # noqa: E731
     print(
