@@ -121,6 +121,8 @@ DEFAULT_YAW_CANDIDATES = "staged"
 #: Voxel grids a description averages its features over (``grids``; 1: one grid, 2: also
 #: the grid offset by half a voxel; :func:`lahnet_rs.model.describe.describe_clouds`).
 GRIDS = (1, 2)
+#: Two grids match better everywhere but registered fewer dev-val pairs through the search
+#: (docs/evaluation.md, "Two voxel grids").
 DEFAULT_GRIDS = 1
 #: A confident estimate: at least this share of its matches are its inliers. Then the staged
 #: search does not describe the rest of the grid, and two-sided ``register`` does not search
