@@ -111,6 +111,24 @@ def test_low_overlap_band(tmp_path: Path) -> None:
         synth_indoor(tmp_path, 2, overlap=(0.5, 0.2))
 
 
+def test_scanners_cast_in_tiles_to_the_same_hits() -> None:
+    """The scanners hand the caster 8 x 8 tiles of their ray grid (it culls shapes per block
+    of consecutive rays): the hits, back in grid order, are those of the rows' order."""
+    from lahnet_rs.data.scan import _cast, look_at, tile_order
+
+    order = tile_order(5, 13, 4)
+    assert sorted(order.tolist()) == list(range(65)) and order[:4].tolist() == [0, 1, 2, 3]
+    assert order[4:8].tolist() == [13, 14, 15, 16]
+    shapes = lr.data.scene.indoor_scene(np.random.default_rng(3)).array()
+    pose = look_at([1.2, 0.8, 1.4], [3.5, 2.5, 0.9])
+    for sensor in (DepthCamera(), Lidar()):
+        plain = _cast(shapes, pose, sensor.rays, sensor.max_range)
+        tiled = _cast(shapes, pose, sensor.rays, sensor.max_range, sensor.tiles)
+        np.testing.assert_array_equal(tiled[0], plain[0])
+        np.testing.assert_array_equal(tiled[1], plain[1])
+        assert np.isfinite(plain[0]).mean() > 0.5
+
+
 def test_scenes_have_curved_and_tilted_clutter() -> None:
     from lahnet_rs.data.scene import CUBE, indoor_scene
 

@@ -17,10 +17,34 @@ import numpy.typing as npt
 from .. import _native
 
 
-def _cast(shapes: np.ndarray, pose: np.ndarray, dirs: np.ndarray, t_max: float):
+def _cast(
+    shapes: np.ndarray,
+    pose: np.ndarray,
+    dirs: np.ndarray,
+    t_max: float,
+    tiles: npt.NDArray[np.int64] | None = None,
+):
+    """Hits along ``dirs`` from the pose's origin, in ``dirs``' order. ``tiles`` orders the
+    rays for the caster: it culls shapes per block of 64 consecutive rays, so 8 x 8 tiles of
+    a sensor's grid (narrow cones) skip more shapes than 64 rays of one row."""
     world = np.ascontiguousarray(dirs @ pose[:3, :3].T, dtype=np.float32)
     origin = np.ascontiguousarray(pose[:3, 3], dtype=np.float64)
-    return _native.raycast(shapes, origin, world, 0.0, float(t_max))
+    if tiles is None:
+        return _native.raycast(shapes, origin, world, 0.0, float(t_max))
+    t, sid = _native.raycast(shapes, origin, world[tiles], 0.0, float(t_max))
+    out_t, out_id = np.empty_like(t), np.empty_like(sid)
+    out_t[tiles], out_id[tiles] = t, sid
+    return out_t, out_id
+
+
+def tile_order(height: int, width: int, tile: int = 8) -> npt.NDArray[np.int64]:
+    """Row-major indices of a ``height x width`` grid, tile by tile (``tile x tile``)."""
+    idx = np.arange(height * width).reshape(height, width)
+    th, tw = -(-height // tile), -(-width // tile)
+    pad = np.full((th * tile, tw * tile), -1)
+    pad[:height, :width] = idx
+    tiles = pad.reshape(th, tile, tw, tile).transpose(0, 2, 1, 3).ravel()
+    return tiles[tiles >= 0]
 
 
 @dataclass(frozen=True)
@@ -47,11 +71,15 @@ class DepthCamera:
         d = np.stack([(u - cx) / self.fx, (v - cy) / self.fy, np.ones_like(u, float)], -1)
         return d.reshape(-1, 3).astype(np.float32)
 
+    @cached_property
+    def tiles(self) -> npt.NDArray[np.int64]:
+        return tile_order(self.height, self.width)
+
     def scan(
         self, shapes: np.ndarray, pose: np.ndarray, rng: np.random.Generator
     ) -> npt.NDArray[np.float32]:
         """Points (M, 3) float32 in the camera frame seen from ``pose`` (camera to world)."""
-        depth, _ = _cast(shapes, pose, self.rays, self.max_range)
+        depth, _ = _cast(shapes, pose, self.rays, self.max_range, self.tiles)
         keep = np.isfinite(depth) & (depth >= self.min_range)
         keep &= rng.random(depth.shape) >= self.dropout
         z = depth[keep].astype(np.float64)
@@ -81,11 +109,15 @@ class Lidar:
         d = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], -1)
         return d.reshape(-1, 3).astype(np.float32)
 
+    @cached_property
+    def tiles(self) -> npt.NDArray[np.int64]:
+        return tile_order(self.beams, self.azimuth_steps)
+
     def scan(
         self, shapes: np.ndarray, pose: np.ndarray, rng: np.random.Generator
     ) -> npt.NDArray[np.float32]:
         """(M, 4) float32 x, y, z, reflectance in the sensor frame."""
-        t, sid = _cast(shapes, pose, self.rays, self.max_range)
+        t, sid = _cast(shapes, pose, self.rays, self.max_range, self.tiles)
         keep = np.isfinite(t) & (t >= self.min_range)
         keep &= rng.random(t.shape) >= self.dropout
         r = t[keep].astype(np.float64) + rng.normal(size=int(keep.sum())) * self.range_noise
