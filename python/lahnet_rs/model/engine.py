@@ -20,7 +20,7 @@ import numpy.typing as npt
 
 from .. import _native
 from .config import LAHNetConfig, read_config
-from .plan import GeometryPlan, KernelMap, cat_maps, geometry_plan
+from .plan import GeometryPlan, KernelMap, cat_maps, plan_for
 
 if TYPE_CHECKING:
     from .lahnet import LAHNet
@@ -107,17 +107,7 @@ class ConvNet:
 
     def plan(self, coords: Any) -> GeometryPlan:
         """The geometry plan this configuration needs (as ``LAHNet.plan``)."""
-        c = self.config
-        return geometry_plan(
-            coords,
-            levels=4,
-            conv1_kernel=c.conv1_kernel,
-            windows=c.window_specs,
-            scheme=c.scheme,
-            bins=c.bins,
-            rounds=c.rounds,
-            seed=c.seed,
-        )
+        return plan_for(self.config, coords)
 
     def describe(self, plans: Sequence[GeometryPlan]) -> list[F32]:
         """(N_0, out) float32 features of every cloud, the clouds run as one batch."""

@@ -17,7 +17,7 @@ from .attention import GroupTransformer, InteractionTransformer
 from .backbone import ResUNet
 from .config import FORMAT, LAHNetConfig, model_base, read_config
 from .describe import extract_features
-from .plan import BatchPlan, GeometryPlan, collate_plans, geometry_plan
+from .plan import BatchPlan, GeometryPlan, collate_plans, plan_for
 
 # Re-exported: the config and its format lived here before config.py.
 __all__ = ["FORMAT", "LAHNet", "LAHNetConfig", "extract_features", "load_model"]
@@ -86,17 +86,7 @@ class LAHNet(nn.Module):
     # -- geometry -------------------------------------------------------------------------
     def plan(self, coords: Any) -> GeometryPlan:
         """The geometry plan this configuration needs, from unique voxel coordinates."""
-        c = self.config
-        return geometry_plan(
-            coords,
-            levels=4,
-            conv1_kernel=c.conv1_kernel,
-            windows=c.window_specs,
-            scheme=c.scheme,
-            bins=c.bins,
-            rounds=c.rounds,
-            seed=c.seed,
-        )
+        return plan_for(self.config, coords)
 
     @property
     def device(self) -> torch.device:

@@ -157,6 +157,22 @@ def geometry_plan(
     )
 
 
+def plan_for(config: Any, coords: Any) -> GeometryPlan:
+    """The plan a network configuration (``LAHNetConfig``) needs, from unique voxel
+    coordinates: 4 levels, its conv1 kernel, its transformers' windows and hashing."""
+    c = config
+    return geometry_plan(
+        coords,
+        levels=4,
+        conv1_kernel=c.conv1_kernel,
+        windows=c.window_specs,
+        scheme=c.scheme,
+        bins=c.bins,
+        rounds=c.rounds,
+        seed=c.seed,
+    )
+
+
 @dataclass(frozen=True)
 class Occupancy:
     """A batch's level-0 occupancy masks: ``bits`` (N, ceil(k^3/64)) int64 on the device."""
