@@ -1,9 +1,9 @@
 """lahnet_rs: point-cloud registration with learned LAHNet descriptors.
 
 The geometry (voxel grid, LSH windows) runs in a Rust core with the GIL released; the
-public API is this package. Importing it does not import torch: the network and the
-datasets (``LAHNet``, ``load_model``, ``extract_features``, ``geometry_plan``, ``model``,
-``data``) load it on first use, so the geometry and estimation API works without it.
+public API is this package. torch is optional: ``register``, ``extract_features`` and the
+torch-free ``ConvNet`` run a convolution-only model on the CPU without it; the torch
+network (``LAHNet``, ``load_model``) and training import it on first use.
 """
 
 import importlib
@@ -39,6 +39,7 @@ from .windows import Windows, window_rms_radius
 __all__ = [
     "DEFAULT_SCHEME",
     "SCHEMES",
+    "ConvNet",
     "IcpResult",
     "LAHNet",
     "LAHNetConfig",
@@ -84,8 +85,9 @@ __all__ = [
     "yaw",
 ]
 
-# Names whose modules import torch: resolved on first access (PEP 562).
+# Names resolved on first access (PEP 562): some of their modules import torch.
 _LAZY = {
+    "ConvNet": "model",
     "LAHNet": "model",
     "LAHNetConfig": "model",
     "extract_features": "model",
