@@ -150,6 +150,10 @@ def test_register_cli_json(tmp_path: Path, capsys, tiny_model) -> None:
     assert main(["register", str(tmp_path / "a.ply"), str(tmp_path / "missing.ply")]) == 2
     assert main([*args, "--one-sided", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["reversed"] is False
+    assert main([*args, "--grids", "2", "--json"]) == 0  # features over two voxel grids
+    assert np.asarray(json.loads(capsys.readouterr().out)["transform"]).shape == (4, 4)
+    with pytest.raises(SystemExit):
+        main([*args, "--grids", "3"])
 
 
 def test_two_sided_judge_prefers_the_tighter_fit(real_pairs) -> None:
