@@ -185,3 +185,15 @@ def test_two_grids_average_each_points_features_over_both_voxels(clouds) -> None
 
     with pytest.raises(ValueError, match="grids"):
         EvalConfig(benchmark="3DMatch", data_root=".", out="unused", grids=0)
+
+
+def test_features_do_not_depend_on_the_thread_count(clouds) -> None:
+    net = ConvNet.load(lr.pipeline.WEIGHTS / "default")
+    a, b = clouds[0], clouds[1]
+    runs = []
+    for n in (1, 2, 4):
+        with lr.num_threads(n):
+            runs.append(lr.extract_features(net, a, b, voxel_size=0.05, grids=2))
+    for other in runs[1:]:
+        for x, y in zip(runs[0], other, strict=True):
+            np.testing.assert_array_equal(x, y)
