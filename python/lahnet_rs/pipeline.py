@@ -285,19 +285,17 @@ def resolve_model(model: Any, device: Any = None) -> Any:
 
     if isinstance(model, ConvNet):
         return model
-    if isinstance(model, str) and model == "default":
-        from .model import load_model
-
-        path = WEIGHTS / "default.safetensors"
-        if not path.is_file():
-            raise ValueError(
-                f"the bundled default weights are missing ({path}); reinstall lahnet or pass "
-                "model=<path to a model saved by LAHNet.save or exported by lahnet train>"
-            )
-        return load_model(path, device=device)
     if isinstance(model, str | Path):
         from .model import load_model
 
+        if model == "default":
+            model = WEIGHTS / "default.safetensors"
+            if not model.is_file():
+                raise ValueError(
+                    f"the bundled default weights are missing ({model}); reinstall lahnet or "
+                    "pass model=<path to a model saved by LAHNet.save or exported by lahnet "
+                    "train>"
+                )
         return load_model(model, device=device)
     from .model import LAHNet
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ._validate import integer
+from .model.describe import GRIDS, check_grids  # noqa: F401  (the search's options)
 from .ransac import Sc2Result
 from .yaw import yaw_gap
 
@@ -118,9 +119,6 @@ YAW_CANDIDATES = ("grid", "walls", "snapped", "staged")
 #: searched pair whose first stage is confident costs about half (docs/evaluation.md,
 #: "Staged yaw candidates").
 DEFAULT_YAW_CANDIDATES = "staged"
-#: Voxel grids a description averages its features over (``grids``; 1: one grid, 2: also
-#: the grid offset by half a voxel; :func:`lahnet_rs.model.describe.describe_clouds`).
-GRIDS = (1, 2)
 #: Two grids match better everywhere but registered fewer dev-val pairs through the search
 #: (docs/evaluation.md, "Two voxel grids").
 DEFAULT_GRIDS = 1
@@ -146,12 +144,6 @@ FREE_SPACE_SHARE = 0.5
 #: ``lr.sc2(alternatives=)``) into the running: a slide along a wall can be sc2's best fit of
 #: a right rotation, the right translation a runner-up (docs/evaluation.md, "Rivals").
 FREE_SPACE_ALTERNATIVES = 5
-
-
-def check_grids(grids: Any) -> int:
-    if isinstance(grids, bool) or grids not in GRIDS:
-        raise ValueError(f"grids must be one of {GRIDS}, got {grids!r}")
-    return int(grids)
 
 
 def check_options(
@@ -608,13 +600,10 @@ def search(
 
     ``grids``: every description averages its features over that many voxel grids (1 or
     2; :func:`lahnet_rs.model.describe.describe_clouds`)."""
-    from ._validate import as_device
-    from .model.describe import extract_features
-    from .model.engine import ConvNet
+    from .model.describe import extract_features, to_device
     from .up import leveling
 
-    if device is not None:
-        model = model.to(device if isinstance(model, ConvNet) else as_device(device))
+    model = to_device(model, device)
     check_options(level, scorer, "scorer", shortcut, free_space, free_space_rivals, yaw_candidates)
     rots = yaw_rotations(steps, axis)
     if len(rots) == 1:  # nothing to choose: the plain pipeline

@@ -57,6 +57,25 @@ def describe_plans(
 
 #: Grid offsets (in voxels, every axis) of ``grids`` = 1 and 2.
 GRID_OFFSETS = {1: (0.0,), 2: (0.0, 0.5)}
+GRIDS = tuple(GRID_OFFSETS)
+
+
+def check_grids(grids: Any) -> int:
+    if isinstance(grids, bool) or grids not in GRID_OFFSETS:
+        raise ValueError(f"grids must be one of {GRIDS}, got {grids!r}")
+    return int(grids)
+
+
+def to_device(model: Any, device: Any) -> Any:
+    """``model`` on ``device`` (a ConvNet refuses any but the CPU; a torch model's device
+    name is checked first)."""
+    if device is None:
+        return model
+    if isinstance(model, ConvNet):
+        return model.to(device)
+    from .._validate import as_device
+
+    return model.to(as_device(device))
 
 
 def describe_clouds(
@@ -71,9 +90,7 @@ def describe_clouds(
     and of its voxel's in the grid offset by half a voxel along every axis (then unit norm
     again, for a normalising model): the voxels' quantisation averaged out (docs/evaluation.md,
     "Two voxel grids")."""
-    if isinstance(grids, bool) or grids not in GRID_OFFSETS:
-        raise ValueError(f"grids must be 1 or 2, got {grids!r}")
-    offsets = GRID_OFFSETS[grids]
+    offsets = GRID_OFFSETS[check_grids(grids)]
     pts, plans, rows = [], [], []
     done: dict[tuple[int, float], tuple[Any, Any]] = {}  # a cloud listed twice: planned once
     for off in offsets:
@@ -145,10 +162,9 @@ def extract_features(
     Returns ``(src_voxels, src_feats, tgt_voxels, tgt_feats)`` as numpy: the kept points
     (K, 3) float32 (first point of each voxel) and their (K, 32) float32 features.
     """
-    from .._validate import as_device, as_points
+    from .._validate import as_points
 
-    if device is not None:
-        model = model.to(device if isinstance(model, ConvNet) else as_device(device))
+    model = to_device(model, device)
     clouds = [as_points(c) for c in (source, target)]
     (sp, tp), (sf, tf) = describe_clouds(model, clouds, voxel_size, [(0, 1)], grids)
     return sp, sf, tp, tf

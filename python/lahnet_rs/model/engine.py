@@ -61,6 +61,9 @@ class ConvNet:
         self.config = config
         get = _Tensors(tensors, _shapes(config))
         self._enc = [_stage(get, f"backbone.enc.{i}") for i in range(4)]
+        # The network's input is all ones: conv1 sums its weights over the occupied offsets
+        # (the torch path's occupancy_conv), so only the sums over input channels are used.
+        self._conv1_sums = np.ascontiguousarray(self._enc[0].conv.weight.sum(1))
         self._dec = [_stage(get, f"backbone.dec.{i}", transpose=True) for i in range(3)]
         # The 1x1 layers as one-offset convolutions: each row's sum then runs in the same
         # order whatever the batch (numpy's GEMM rounds a row by where it falls in a tile).
@@ -118,7 +121,9 @@ class ConvNet:
         skips: list[F32] = []
         for level, stage in enumerate(self._enc):
             if x is None:
-                s = _stage_ones(stage, batch.occupancy, batch.sub3[0])
+                s = _native.occupancy_conv(batch.occupancy, self._conv1_sums)
+                s += stage.conv.bias
+                s = _block(stage.block, s, batch.sub3[0])
             else:
                 s = _run_stage(stage, x, batch.down[level - 1], batch.sub3[level])
             skips.append(s)
@@ -188,15 +193,6 @@ def _block(block: tuple[_Conv, _Conv], x: F32, sub3: Any) -> F32:
 
 def _run_stage(stage: _Stage, x: F32, cmap: Any, sub3: Any) -> F32:
     return _block(stage.block, _apply(stage.conv, np.ascontiguousarray(x), cmap), sub3)
-
-
-def _stage_ones(stage: _Stage, bits: npt.NDArray[np.uint64], sub3: Any) -> F32:
-    # The network's input is all ones: the first convolution sums its weights over the
-    # occupied offsets (the torch path's occupancy_conv).
-    wsum = np.ascontiguousarray(stage.conv.weight.sum(1))
-    s = _native.occupancy_conv(bits, wsum)
-    s += stage.conv.bias
-    return _block(stage.block, s, sub3)
 
 
 class _Tensors:

@@ -469,6 +469,13 @@ mod tests {
         [0.0, 0.0, 0.0, 1.0],
     ];
 
+    /// `n` points on the integer lattice 0..12 in each coordinate (ties everywhere).
+    fn lattice(rng: &mut SplitMix64, n: usize) -> Vec<Point> {
+        (0..n)
+            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % 12) as f32))
+            .collect()
+    }
+
     fn d2(a: &Point, b: &Point) -> f32 {
         (0..3).map(|i| (a[i] - b[i]) * (a[i] - b[i])).sum()
     }
@@ -477,9 +484,7 @@ mod tests {
     fn knn_matches_brute_force_on_a_voxel_grid() {
         // Integer lattice: many equal coordinates and equal distances.
         let mut rng = SplitMix64::new(1);
-        let pts: Vec<Point> = (0..3000)
-            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % 12) as f32))
-            .collect();
+        let pts = lattice(&mut rng, 3000);
         let qs: Vec<Point> = (0..200)
             .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % 12) as f32 + 0.5))
             .collect();
@@ -497,13 +502,11 @@ mod tests {
     fn a_bound_and_a_hint_change_no_nearest_point() {
         // A lattice (ties) and random points; hints near, far, tied and exact.
         let mut rng = SplitMix64::new(4);
-        let lattice: Vec<Point> = (0..3000)
-            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % 12) as f32))
-            .collect();
+        let grid = lattice(&mut rng, 3000);
         let random: Vec<Point> = (0..3000)
             .map(|_| [0, 1, 2].map(|_| rng.uniform() as f32 * 3.0))
             .collect();
-        for pts in [lattice, random] {
+        for pts in [grid, random] {
             let tree = Tree::new(&pts).unwrap();
             for _ in 0..400 {
                 let q = [0, 1, 2].map(|_| rng.uniform() as f32 * 14.0 - 1.0);
